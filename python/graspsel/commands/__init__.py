@@ -1,0 +1,1 @@
+"""Subcommands of the `graspsel` command that belong to no larger subpackage."""

@@ -1,0 +1,64 @@
+//! The pinhole camera of SPEC §1 and deprojection of SPEC §3.1.
+
+use nalgebra::Vector3;
+
+use crate::error::{Error, Result};
+
+/// Pinhole intrinsics in pixels; optical frame x right, y down, z forward.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+impl Camera {
+    pub fn new(fx: f64, fy: f64, cx: f64, cy: f64) -> Result<Self> {
+        for (name, v) in [("fx", fx), ("fy", fy), ("cx", cx), ("cy", cy)] {
+            if !v.is_finite() {
+                return Err(Error::invalid(name, format!("must be finite, got {v}")));
+            }
+        }
+        for (name, v) in [("fx", fx), ("fy", fy)] {
+            if v <= 0.0 {
+                return Err(Error::invalid(name, format!("focal length must be > 0, got {v}")));
+            }
+        }
+        Ok(Camera { fx, fy, cx, cy })
+    }
+
+    /// The point at pixel (u, v) and depth `z` metres, in the optical frame.
+    pub fn deproject(&self, u: f64, v: f64, z: f64) -> Vector3<f64> {
+        Vector3::new((u - self.cx) * z / self.fx, (v - self.cy) * z / self.fy, z)
+    }
+
+    /// The pixel (u, v) a point in the optical frame projects to; `None` behind the camera.
+    pub fn project(&self, p: &Vector3<f64>) -> Option<(f64, f64)> {
+        (p.z > 0.0).then(|| (self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rejects_bad_intrinsics_naming_the_argument() {
+        assert_eq!(Camera::new(0.0, 1.0, 0.0, 0.0).unwrap_err().arg(), "fx");
+        assert_eq!(Camera::new(1.0, -2.0, 0.0, 0.0).unwrap_err().arg(), "fy");
+        assert_eq!(Camera::new(1.0, 1.0, f64::NAN, 0.0).unwrap_err().arg(), "cx");
+        assert_eq!(Camera::new(1.0, 1.0, 0.0, f64::INFINITY).unwrap_err().arg(), "cy");
+    }
+
+    #[test]
+    fn deprojection_round_trips() {
+        let cam = Camera::new(525.0, 520.0, 319.5, 239.5).unwrap();
+        for &(u, v, z) in &[(0.0, 0.0, 0.5), (639.0, 479.0, 3.0), (100.25, 300.75, 1.2)] {
+            let p = cam.deproject(u, v, z);
+            let (u2, v2) = cam.project(&p).unwrap();
+            assert!((u - u2).abs() < 1e-9 && (v - v2).abs() < 1e-9);
+            assert!((p.z - z).abs() < 1e-15);
+        }
+    }
+}

@@ -1,0 +1,22 @@
+//! graspsel's grasp-geometry core: from a collar label mask and a depth image to two grasp poses.
+//!
+//! Pure Rust on `ndarray` views and `nalgebra` types; the Python bindings live in `python/`
+//! behind the `python` cargo feature, so `cargo test` runs without a Python toolchain.
+
+pub mod camera;
+pub mod depth;
+pub mod error;
+pub mod flatness;
+pub mod mask;
+pub mod nearest;
+pub mod pose;
+pub mod select;
+
+#[cfg(feature = "python")]
+mod python;
+
+pub use camera::Camera;
+pub use error::{Error, Result};
+pub use flatness::Flatness;
+pub use pose::{GraspPose, RigidTransform};
+pub use select::{select, PixelGrasp, SelectParams, Selection, Side, SideStats};

@@ -1,0 +1,105 @@
+//! The collar as the core sees it: outer/inner classes cropped to their bounding box.
+
+use ndarray::ArrayView2;
+
+/// Class codes of [`Collar::class`].
+pub const OTHER: u8 = 0;
+pub const OUTER: u8 = 1;
+pub const INNER: u8 = 2;
+
+/// The outer and inner edge pixels of a label mask, cropped to the bounding box of both.
+///
+/// Every later step works inside this box only: the nearest inner pixel of an outer pixel and
+/// the flatness window of a candidate never need pixels outside it.
+#[derive(Debug, Clone)]
+pub struct Collar {
+    /// Row and column of the box's top-left pixel in the image.
+    pub row0: usize,
+    pub col0: usize,
+    pub height: usize,
+    pub width: usize,
+    /// Row-major over the box: [`OUTER`], [`INNER`] or [`OTHER`].
+    pub class: Vec<u8>,
+    pub n_outer: usize,
+    pub n_inner: usize,
+    /// Mean (u, v) of outer and inner pixels in image coordinates; `None` when both are empty.
+    pub centre: Option<(f64, f64)>,
+}
+
+impl Collar {
+    /// Crops `mask` to its collar. Pixels equal to `outer` are outer edge, equal to `inner`
+    /// inner edge; a label equal to both counts as outer.
+    pub fn from_labels<T: Copy + PartialEq>(mask: ArrayView2<'_, T>, outer: T, inner: T) -> Self {
+        let (mut r_lo, mut r_hi, mut c_lo, mut c_hi) = (usize::MAX, 0usize, usize::MAX, 0usize);
+        let (mut n_outer, mut n_inner) = (0usize, 0usize);
+        // u64 sums are exact for any image that fits in memory, so the centre is exact too.
+        // The column sum is taken in this pass, the row sum in the crop pass below.
+        let (mut sum_u, mut sum_v) = (0u64, 0u64);
+        for (r, row) in mask.rows().into_iter().enumerate() {
+            let mut row_hit = false;
+            for (c, &value) in row.iter().enumerate() {
+                let is_outer = value == outer;
+                if is_outer || value == inner {
+                    if is_outer {
+                        n_outer += 1;
+                    } else {
+                        n_inner += 1;
+                    }
+                    sum_u += c as u64;
+                    row_hit = true;
+                    c_lo = c_lo.min(c);
+                    c_hi = c_hi.max(c);
+                }
+            }
+            if row_hit {
+                r_lo = r_lo.min(r);
+                r_hi = r;
+            }
+        }
+        if n_outer + n_inner == 0 {
+            return Collar {
+                row0: 0,
+                col0: 0,
+                height: 0,
+                width: 0,
+                class: Vec::new(),
+                n_outer,
+                n_inner,
+                centre: None,
+            };
+        }
+        let height = r_hi - r_lo + 1;
+        let width = c_hi - c_lo + 1;
+        let mut class = vec![OTHER; height * width];
+        for r in 0..height {
+            let row = mask.row(r_lo + r);
+            let dst = &mut class[r * width..(r + 1) * width];
+            for (c, slot) in dst.iter_mut().enumerate() {
+                let value = row[c_lo + c];
+                if value == outer {
+                    *slot = OUTER;
+                    sum_v += (r_lo + r) as u64;
+                } else if value == inner {
+                    *slot = INNER;
+                    sum_v += (r_lo + r) as u64;
+                }
+            }
+        }
+        let n = (n_outer + n_inner) as f64;
+        Collar {
+            row0: r_lo,
+            col0: c_lo,
+            height,
+            width,
+            class,
+            n_outer,
+            n_inner,
+            centre: Some((sum_u as f64 / n, sum_v as f64 / n)),
+        }
+    }
+
+    #[inline]
+    pub fn at(&self, r: usize, c: usize) -> u8 {
+        self.class[r * self.width + c]
+    }
+}

@@ -1,0 +1,230 @@
+//! Grasp-point selection (SPEC §2): one flattest outer-edge pixel per image side, with depth.
+
+use ndarray::{Array2, ArrayView2};
+
+use crate::camera::Camera;
+use crate::depth::{neighbour_depth, DepthSample};
+use crate::error::{Error, Result};
+use crate::flatness::{flatness_grid, Flatness};
+use crate::mask::Collar;
+use crate::nearest::{outward_offsets, Offset};
+use crate::pose::{grasp_pose, GraspPose, RigidTransform};
+
+/// Flatness values are compared on this grid, so that values equal up to floating-point noise
+/// (a straight collar edge gives F = 0 up to ~1e-17) tie, and the (row, column) tie-break of
+/// the spec decides the same way in every implementation and summation order.
+pub const FLATNESS_RESOLUTION: f64 = 1e-12;
+
+/// Parameters of the selection rule, checked once.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SelectParams {
+    /// Half-width r of the (2r+1)² flatness window.
+    pub radius: usize,
+    /// Fewest outer pixels besides p in its window for p to be a candidate.
+    pub min_neighbours: usize,
+    pub flatness: Flatness,
+    /// Metres per depth unit.
+    pub depth_scale: f64,
+}
+
+impl SelectParams {
+    /// `min_neighbours = None` means 2r, as the spec says.
+    pub fn new(
+        radius: usize,
+        min_neighbours: Option<usize>,
+        flatness: Flatness,
+        depth_scale: f64,
+    ) -> Result<Self> {
+        if !(depth_scale.is_finite() && depth_scale > 0.0) {
+            return Err(Error::invalid(
+                "depth_scale",
+                format!("must be a finite number of metres per unit > 0, got {depth_scale}"),
+            ));
+        }
+        Ok(SelectParams {
+            radius,
+            min_neighbours: min_neighbours.unwrap_or(2 * radius),
+            flatness,
+            depth_scale,
+        })
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    Left,
+    Right,
+}
+
+impl Side {
+    pub fn name(self) -> &'static str {
+        match self {
+            Side::Left => "left",
+            Side::Right => "right",
+        }
+    }
+}
+
+/// The chosen pixel of one side.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PixelGrasp {
+    pub side: Side,
+    /// Column and row in the image.
+    pub u: usize,
+    pub v: usize,
+    pub flatness: f64,
+    /// Unit outward direction (K_cos, K_sin) in the image.
+    pub k_cos: f64,
+    pub k_sin: f64,
+    /// Mean valid 4-neighbour depth in metres.
+    pub depth: f64,
+    /// Present when a camera was given.
+    pub pose: Option<GraspPose>,
+}
+
+/// What happened on one side: how many candidates there were and how many lacked depth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SideStats {
+    /// Candidates (enough neighbours) that had a valid 4-neighbour depth.
+    pub candidates: usize,
+    /// Candidates skipped because none of their 4 neighbours had depth.
+    pub skipped_no_depth: usize,
+}
+
+/// The result of [`select`]: the grasps, left first, and what led to them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Selection {
+    pub grasps: Vec<PixelGrasp>,
+    pub centre: Option<(f64, f64)>,
+    pub n_outer: usize,
+    pub n_inner: usize,
+    pub left: SideStats,
+    pub right: SideStats,
+}
+
+fn check_depth_shape<M, D>(mask: &ArrayView2<'_, M>, depth: &ArrayView2<'_, D>) -> Result<()> {
+    if mask.dim() != depth.dim() {
+        return Err(Error::ShapeMismatch {
+            arg: "depth",
+            expected: mask.dim(),
+            got: depth.dim(),
+        });
+    }
+    Ok(())
+}
+
+/// F on the collar's box, from the mask alone.
+fn collar_flatness<M: Copy + PartialEq>(
+    mask: ArrayView2<'_, M>,
+    outer: M,
+    inner: M,
+    radius: usize,
+    min_neighbours: usize,
+    measure: Flatness,
+) -> (Collar, Vec<Option<Offset>>, Vec<Option<f64>>) {
+    let collar = Collar::from_labels(mask, outer, inner);
+    let offsets = outward_offsets(&collar);
+    let f = flatness_grid(&collar, &offsets, radius, min_neighbours, measure);
+    (collar, offsets, f)
+}
+
+/// F at every candidate outer pixel of the image, NaN elsewhere (for plots and debugging).
+pub fn flatness_map<M: Copy + PartialEq>(
+    mask: ArrayView2<'_, M>,
+    outer: M,
+    inner: M,
+    radius: usize,
+    min_neighbours: Option<usize>,
+    measure: Flatness,
+) -> Array2<f64> {
+    let mut out = Array2::from_elem(mask.dim(), f64::NAN);
+    let min_n = min_neighbours.unwrap_or(2 * radius);
+    let (collar, _, f) = collar_flatness(mask, outer, inner, radius, min_n, measure);
+    for r in 0..collar.height {
+        for c in 0..collar.width {
+            if let Some(v) = f[r * collar.width + c] {
+                out[[collar.row0 + r, collar.col0 + c]] = v;
+            }
+        }
+    }
+    out
+}
+
+/// Chooses at most one grasp per image side (left first) per SPEC §2, and with a camera their
+/// poses per SPEC §3.
+pub fn select<M: Copy + PartialEq, D: DepthSample>(
+    mask: ArrayView2<'_, M>,
+    outer: M,
+    inner: M,
+    depth: ArrayView2<'_, D>,
+    params: &SelectParams,
+    camera: Option<(&Camera, &RigidTransform)>,
+) -> Result<Selection> {
+    check_depth_shape(&mask, &depth)?;
+    let (collar, offsets, f) = collar_flatness(
+        mask,
+        outer,
+        inner,
+        params.radius,
+        params.min_neighbours,
+        params.flatness,
+    );
+    let mut selection = Selection {
+        grasps: Vec::new(),
+        centre: collar.centre,
+        n_outer: collar.n_outer,
+        n_inner: collar.n_inner,
+        left: SideStats::default(),
+        right: SideStats::default(),
+    };
+    let Some((centre_u, _)) = collar.centre else {
+        return Ok(selection);
+    };
+    if collar.n_outer == 0 || collar.n_inner == 0 {
+        return Ok(selection);
+    }
+    // Best (quantised F, raw F, box index, depth) per side; row-major order makes the first
+    // of equal keys the one with the smallest (row, column).
+    let mut best: [Option<(i64, f64, usize, f64)>; 2] = [None, None];
+    for (i, value) in f.iter().enumerate() {
+        let Some(fv) = *value else { continue };
+        let (r, c) = (i / collar.width, i % collar.width);
+        let (u, v) = (collar.col0 + c, collar.row0 + r);
+        let side = usize::from((u as f64) >= centre_u);
+        let stats = if side == 0 {
+            &mut selection.left
+        } else {
+            &mut selection.right
+        };
+        let Some(z) = neighbour_depth(&depth, v, u, params.depth_scale) else {
+            stats.skipped_no_depth += 1;
+            continue;
+        };
+        stats.candidates += 1;
+        let key = (fv / FLATNESS_RESOLUTION).round() as i64;
+        if best[side].is_none_or(|b| key < b.0) {
+            best[side] = Some((key, fv, i, z));
+        }
+    }
+    for (side, choice) in [Side::Left, Side::Right].into_iter().zip(best) {
+        let Some((_, fv, i, z)) = choice else { continue };
+        let (r, c) = (i / collar.width, i % collar.width);
+        let (u, v) = (collar.col0 + c, collar.row0 + r);
+        let (k_cos, k_sin) = offsets[i]
+            .expect("a candidate is an outer pixel, which has an offset")
+            .unit();
+        let pose = camera
+            .map(|(cam, t)| grasp_pose(cam, t, u as f64, v as f64, z, k_cos, k_sin));
+        selection.grasps.push(PixelGrasp {
+            side,
+            u,
+            v,
+            flatness: fv,
+            k_cos,
+            k_sin,
+            depth: z,
+            pose,
+        });
+    }
+    Ok(selection)
+}

@@ -1,0 +1,279 @@
+//! Cargo integration tests of the grasp geometry against a brute-force reading of SPEC §2-3.
+
+use graspsel_core_oracle::*;
+use nalgebra::{Matrix4, Vector3};
+use ndarray::Array2;
+use proptest::prelude::*;
+
+use _core::flatness::Flatness;
+use _core::select::{flatness_map, select, SelectParams, Side, FLATNESS_RESOLUTION};
+use _core::{Camera, RigidTransform};
+
+/// The spec read literally: all-pairs nearest inner pixel and a per-pixel window scan.
+mod graspsel_core_oracle {
+    use ndarray::Array2;
+
+    pub fn nearest(mask: &Array2<u8>, r: usize, c: usize) -> Option<(usize, usize)> {
+        let mut best: Option<(usize, usize, usize)> = None;
+        for ((rr, cc), &v) in mask.indexed_iter() {
+            if v != 2 {
+                continue;
+            }
+            let d = r.abs_diff(rr).pow(2) + c.abs_diff(cc).pow(2);
+            if best.is_none_or(|b| (d, rr, cc) < b) {
+                best = Some((d, rr, cc));
+            }
+        }
+        best.map(|(_, rr, cc)| (rr, cc))
+    }
+
+    pub fn direction(mask: &Array2<u8>, r: usize, c: usize) -> (f64, f64) {
+        let (qr, qc) = nearest(mask, r, c).unwrap();
+        let (du, dv) = (c as f64 - qc as f64, r as f64 - qr as f64);
+        let l = du.hypot(dv);
+        (du / l, dv / l)
+    }
+
+    /// F(p) for every outer pixel with enough neighbours, NaN elsewhere.
+    pub fn flatness(mask: &Array2<u8>, radius: usize, min_n: usize, circular: bool) -> Array2<f64> {
+        let (h, w) = mask.dim();
+        let mut out = Array2::from_elem((h, w), f64::NAN);
+        for r in 0..h {
+            for c in 0..w {
+                if mask[[r, c]] != 1 {
+                    continue;
+                }
+                let mut dirs = Vec::new();
+                for rr in r.saturating_sub(radius)..=(r + radius).min(h - 1) {
+                    for cc in c.saturating_sub(radius)..=(c + radius).min(w - 1) {
+                        if mask[[rr, cc]] == 1 {
+                            dirs.push(direction(mask, rr, cc));
+                        }
+                    }
+                }
+                if dirs.len() - 1 < min_n {
+                    continue;
+                }
+                let m = dirs.len() as f64;
+                let mc = dirs.iter().map(|d| d.0).sum::<f64>() / m;
+                let ms = dirs.iter().map(|d| d.1).sum::<f64>() / m;
+                out[[r, c]] = if circular {
+                    (1.0 - mc.hypot(ms)).max(0.0)
+                } else {
+                    dirs.iter().map(|d| (d.0 * d.1 - ms * mc).powi(2)).sum::<f64>() / m
+                };
+            }
+        }
+        out
+    }
+}
+
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a.is_nan() && b.is_nan()) || (a - b).abs() <= tol
+}
+
+/// Masks with collar-like structure: blobs of each class painted over a random background.
+fn mask_strategy(max: usize) -> impl Strategy<Value = Array2<u8>> {
+    (3..max, 3..max).prop_flat_map(|(h, w)| {
+        prop::collection::vec((0..h, 0..w, 1usize..5, 0u8..4), 1..12).prop_map(move |blobs| {
+            let mut m = Array2::<u8>::zeros((h, w));
+            for (r, c, size, label) in blobs {
+                for rr in r.saturating_sub(size)..(r + size).min(h) {
+                    for cc in c.saturating_sub(size)..(c + size).min(w) {
+                        m[[rr, cc]] = label;
+                    }
+                }
+            }
+            m
+        })
+    })
+}
+
+/// An elliptic collar: inner band inside an outer band, as a segmented collar looks.
+fn collar_mask(h: usize, w: usize, rx: f64, ry: f64, band: f64, width: f64) -> Array2<u8> {
+    let (cy, cx) = (h as f64 / 2.0, w as f64 / 2.0);
+    Array2::from_shape_fn((h, w), |(r, c)| {
+        let e = (((c as f64 - cx) / rx).powi(2) + ((r as f64 - cy) / ry).powi(2)).sqrt();
+        let d = (e - 1.0) * rx.min(ry);
+        if (0.0..band).contains(&d) {
+            2
+        } else if (band..band + width).contains(&d) {
+            1
+        } else {
+            0
+        }
+    })
+}
+
+fn flat_depth(h: usize, w: usize) -> Array2<u16> {
+    Array2::from_elem((h, w), 800)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(120))]
+
+    #[test]
+    fn flatness_map_matches_brute_force(mask in mask_strategy(24), radius in 0usize..5,
+                                        circular in any::<bool>()) {
+        let measure = if circular { Flatness::Circular } else { Flatness::Paper };
+        let got = flatness_map(mask.view(), 1, 2, radius, None, measure);
+        let has_inner = mask.iter().any(|&v| v == 2);
+        let want = if has_inner { flatness(&mask, radius, 2 * radius, circular) }
+                   else { Array2::from_elem(mask.dim(), f64::NAN) };
+        for (g, w) in got.iter().zip(want.iter()) {
+            prop_assert!(close(*g, *w, 1e-9), "got {g}, want {w}");
+        }
+    }
+
+    #[test]
+    fn large_windows_use_tables_that_still_match(mask in mask_strategy(20), radius in 8usize..14) {
+        let got = flatness_map(mask.view(), 1, 2, radius, Some(1), Flatness::Paper);
+        if mask.iter().any(|&v| v == 2) {
+            let want = flatness(&mask, radius, 1, false);
+            for (g, w) in got.iter().zip(want.iter()) {
+                prop_assert!(close(*g, *w, 1e-9), "got {g}, want {w}");
+            }
+        }
+    }
+
+    #[test]
+    fn select_picks_the_flattest_valid_candidate_of_each_side(
+        mask in mask_strategy(24), radius in 1usize..4,
+        holes in prop::collection::vec((0usize..24, 0usize..24), 0..40)
+    ) {
+        let (h, w) = mask.dim();
+        let mut depth = flat_depth(h, w);
+        for (r, c) in holes { if r < h && c < w { depth[[r, c]] = 0; } }
+        let params = SelectParams::new(radius, None, Flatness::Paper, 0.001).unwrap();
+        let sel = select(mask.view(), 1u8, 2u8, depth.view(), &params, None).unwrap();
+        let n_out = mask.iter().filter(|&&v| v == 1).count();
+        let n_in = mask.iter().filter(|&&v| v == 2).count();
+        if n_out == 0 || n_in == 0 {
+            prop_assert!(sel.grasps.is_empty());
+            return Ok(());
+        }
+        let f = flatness(&mask, radius, 2 * radius, false);
+        let pts: Vec<(usize, usize)> = mask.indexed_iter()
+            .filter(|(_, &v)| v == 1 || v == 2).map(|(p, _)| p).collect();
+        let cu = pts.iter().map(|p| p.1 as f64).sum::<f64>() / pts.len() as f64;
+        let valid = |r: usize, c: usize| {
+            let mut n = 0;
+            if r > 0 && depth[[r - 1, c]] != 0 { n += 1; }
+            if r + 1 < h && depth[[r + 1, c]] != 0 { n += 1; }
+            if c > 0 && depth[[r, c - 1]] != 0 { n += 1; }
+            if c + 1 < w && depth[[r, c + 1]] != 0 { n += 1; }
+            n > 0
+        };
+        for side in [Side::Left, Side::Right] {
+            let mut want: Option<(i64, usize, usize)> = None;
+            for ((r, c), &fv) in f.indexed_iter() {
+                let left = (c as f64) < cu;
+                if fv.is_nan() || left != (side == Side::Left) || !valid(r, c) { continue; }
+                let key = ((fv / FLATNESS_RESOLUTION).round() as i64, r, c);
+                if want.is_none_or(|b| key < b) { want = Some(key); }
+            }
+            let got = sel.grasps.iter().find(|g| g.side == side);
+            match (want, got) {
+                (None, None) => {}
+                (Some((_, r, c)), Some(g)) => {
+                    prop_assert_eq!((g.v, g.u), (r, c));
+                    prop_assert_eq!(mask[[r, c]], 1);
+                    prop_assert!((g.depth - 0.8).abs() < 1e-12);
+                }
+                (w, g) => prop_assert!(false, "side {:?}: want {:?}, got {:?}", side, w, g),
+            }
+        }
+        prop_assert!(sel.grasps.len() <= 2);
+        if sel.grasps.len() == 2 { prop_assert_eq!(sel.grasps[0].side, Side::Left); }
+    }
+
+    #[test]
+    fn poses_are_rigid_and_at_45_degrees_to_base_x(
+        u in 0.0f64..640.0, v in 0.0f64..480.0, z in 0.3f64..4.0, theta in 0.0f64..6.283,
+        roll in -3.1f64..3.1, pitch in -1.5f64..1.5, yaw in -3.1f64..3.1,
+        tx in -1.0f64..1.0, ty in -1.0f64..1.0, tz in -1.0f64..1.0,
+    ) {
+        let cam = Camera::new(525.0, 525.0, 319.5, 239.5).unwrap();
+        let rot = nalgebra::Rotation3::from_euler_angles(roll, pitch, yaw);
+        let mut m = Matrix4::identity();
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(rot.matrix());
+        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&Vector3::new(tx, ty, tz));
+        let t = RigidTransform::from_matrix(&m, "T").unwrap();
+        let p = _core::pose::grasp_pose(&cam, &t, u, v, z, theta.cos(), theta.sin());
+        let r = p.rotation;
+        prop_assert!((r.transpose() * r - nalgebra::Matrix3::identity()).amax() < 1e-9);
+        prop_assert!((r.determinant() - 1.0).abs() < 1e-9);
+        prop_assert!((r.column(2) - p.approach).norm() < 1e-12);
+        prop_assert!((p.approach.dot(&Vector3::x()) - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-9);
+        // The pose's x axis lies in the plane of base x and the approach.
+        prop_assert!(r.column(0).dot(&Vector3::x().cross(&p.approach)).abs() < 1e-9);
+        // Deprojection round trip through the base frame and back.
+        let back = t.rotation.transpose() * (p.point_base - t.translation);
+        let (u2, v2) = cam.project(&back).unwrap();
+        prop_assert!((u2 - u).abs() < 1e-6 && (v2 - v).abs() < 1e-6);
+        // Quaternion (x, y, z, w) of the pose rotates base x̂ the same way as the matrix.
+        let [qx, qy, qz, qw] = p.quaternion();
+        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(qw, qx, qy, qz));
+        prop_assert!((q * Vector3::x() - r.column(0)).norm() < 1e-9);
+        prop_assert!(qw >= 0.0);
+    }
+}
+
+#[test]
+fn elliptic_collar_grasps_sit_on_the_outer_edge_of_each_side() {
+    let mask = collar_mask(200, 300, 90.0, 50.0, 12.0, 10.0);
+    let depth = flat_depth(200, 300);
+    let params = SelectParams::new(3, None, Flatness::Paper, 0.001).unwrap();
+    let cam = Camera::new(500.0, 500.0, 150.0, 100.0).unwrap();
+    let t = RigidTransform::default_base_camera();
+    let sel = select(mask.view(), 1, 2, depth.view(), &params, Some((&cam, &t))).unwrap();
+    assert_eq!(sel.grasps.len(), 2);
+    let (l, r) = (&sel.grasps[0], &sel.grasps[1]);
+    assert_eq!((l.side, r.side), (Side::Left, Side::Right));
+    assert!(l.u < 150 && r.u >= 150);
+    for g in [l, r] {
+        assert_eq!(mask[[g.v, g.u]], 1);
+        // Outward means away from the ellipse's centre.
+        let (ou, ov) = (g.u as f64 - 150.0, g.v as f64 - 100.0);
+        assert!(ou * g.k_cos + ov * g.k_sin > 0.0, "{g:?}");
+        assert!((g.k_cos.hypot(g.k_sin) - 1.0).abs() < 1e-12);
+        let pose = g.pose.unwrap();
+        assert!((pose.point_camera.z - 0.8).abs() < 1e-12);
+    }
+    assert!(sel.left.candidates > 0 && sel.right.candidates > 0);
+}
+
+#[test]
+fn missing_depth_is_counted_and_never_chosen() {
+    let mask = collar_mask(120, 160, 50.0, 30.0, 8.0, 6.0);
+    let mut depth = flat_depth(120, 160);
+    // Remove depth from the left half and the column beside it, which left-side pixels at
+    // u = 79 would otherwise read: the left side has no grasp.
+    depth.slice_mut(ndarray::s![.., ..81]).fill(0);
+    let params = SelectParams::new(3, None, Flatness::Paper, 0.001).unwrap();
+    let sel = select(mask.view(), 1, 2, depth.view(), &params, None).unwrap();
+    assert!(sel.grasps.iter().all(|g| g.side == Side::Right));
+    assert!(sel.left.skipped_no_depth > 0);
+    assert_eq!(sel.left.candidates, 0);
+}
+
+#[test]
+fn empty_and_degenerate_masks_give_no_grasps() {
+    let params = SelectParams::new(3, None, Flatness::Paper, 0.001).unwrap();
+    for mask in [Array2::<u8>::zeros((1, 1)), Array2::from_elem((5, 5), 1), Array2::from_elem((5, 5), 2),
+                 Array2::zeros((0, 0)), Array2::zeros((0, 7))] {
+        let depth = Array2::<f32>::from_elem(mask.dim(), f32::NAN);
+        let sel = select(mask.view(), 1, 2, depth.view(), &params, None).unwrap();
+        assert!(sel.grasps.is_empty());
+    }
+}
+
+#[test]
+fn shape_mismatch_names_depth() {
+    let params = SelectParams::new(3, None, Flatness::Paper, 0.001).unwrap();
+    let err = select(Array2::<u8>::zeros((4, 4)).view(), 1, 2, Array2::<u16>::zeros((4, 5)).view(), &params, None)
+        .unwrap_err();
+    assert_eq!(err.arg(), "depth");
+    assert_eq!(SelectParams::new(3, None, Flatness::Paper, f64::NAN).unwrap_err().arg(), "depth_scale");
+    assert_eq!(Flatness::parse("flat").unwrap_err().arg(), "flatness");
+}
