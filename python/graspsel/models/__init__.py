@@ -1,0 +1,24 @@
+"""Segmentation models: BiFCNet and its ablation variants, built by name from one registry."""
+
+from graspsel.models._registry import create, list_models, register_model
+from graspsel.models.bifcnet import (
+    BiFCNet,
+    DeepLabV3PlusRGB,
+    bifcnet,
+    deeplabv3plus_rgb,
+    stacking,
+)
+from graspsel.models.encoders import BACKBONES, ResNetEncoder
+
+__all__ = [
+    "BACKBONES",
+    "BiFCNet",
+    "DeepLabV3PlusRGB",
+    "ResNetEncoder",
+    "bifcnet",
+    "create",
+    "deeplabv3plus_rgb",
+    "list_models",
+    "register_model",
+    "stacking",
+]

@@ -1,0 +1,106 @@
+"""The DeepLab V3+ decoder: ASPP on the high-level map, refinement with the low-level map."""
+
+from __future__ import annotations
+
+from typing import Sequence, Tuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from graspsel.models.fusion import conv_bn_relu
+
+
+class ASPP(nn.Module):
+    """Atrous spatial pyramid pooling: a 1x1 branch, three dilated 3x3 branches, image pooling.
+
+    The image-pooling branch has no BatchNorm: its map is 1x1, so BatchNorm in training would
+    see a single value per channel for a batch of one and fail; a bias takes its place.
+
+    Args:
+        in_channels: channels of the high-level feature map.
+        out_channels: channels of every branch and of the output (256 in DeepLab V3+).
+        rates: dilation rates of the 3x3 branches (6, 12, 18 at output stride 16).
+        dropout: dropout after the projection, as in the DeepLab reference (keep 0.9).
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int = 256,
+        rates: Sequence[int] = (6, 12, 18),
+        dropout: float = 0.1,
+    ) -> None:
+        super().__init__()
+        branches = [conv_bn_relu(in_channels, out_channels, 1)]
+        for rate in rates:
+            branches.append(
+                nn.Sequential(
+                    nn.Conv2d(
+                        in_channels, out_channels, 3, padding=rate, dilation=rate, bias=False
+                    ),
+                    nn.BatchNorm2d(out_channels),
+                    nn.ReLU(inplace=True),
+                )
+            )
+        self.branches = nn.ModuleList(branches)
+        self.pooling = nn.Sequential(
+            nn.AdaptiveAvgPool2d(1),
+            nn.Conv2d(in_channels, out_channels, 1),
+            nn.ReLU(inplace=True),
+        )
+        self.project = nn.Sequential(
+            conv_bn_relu((len(rates) + 2) * out_channels, out_channels, 1),
+            nn.Dropout(dropout),
+        )
+
+    def forward(self, x: Tensor) -> Tensor:
+        outputs = [branch(x) for branch in self.branches]
+        pooled = self.pooling(x)
+        # expand, not interpolate: a 1x1 map upsampled bilinearly is a broadcast anyway.
+        outputs.append(pooled.expand(-1, -1, x.shape[2], x.shape[3]))
+        return self.project(torch.cat(outputs, dim=1))
+
+
+class DeepLabV3PlusDecoder(nn.Module):
+    """DeepLab V3+: ASPP on the high-level map, 48-channel low-level projection, 3x3 refinement.
+
+    ``forward(low, high, size)`` returns class logits at ``size``, upsampled bilinearly, so the
+    output matches any input size (750x750 is not a multiple of the output stride).
+
+    Args:
+        low_channels: channels of the low-level (stride 4) map.
+        high_channels: channels of the high-level (stride 16) map.
+        num_classes: number of output classes.
+        aspp_channels: width of ASPP and of the refinement convolutions (256).
+        low_level_channels: width of the low-level projection (48).
+        rates: ASPP dilation rates.
+    """
+
+    def __init__(
+        self,
+        low_channels: int,
+        high_channels: int,
+        num_classes: int,
+        *,
+        aspp_channels: int = 256,
+        low_level_channels: int = 48,
+        rates: Sequence[int] = (6, 12, 18),
+    ) -> None:
+        super().__init__()
+        self.aspp = ASPP(high_channels, aspp_channels, rates)
+        self.low_project = conv_bn_relu(low_channels, low_level_channels, 1)
+        # Two 3x3 convolutions, as in the DeepLab V3+ reference decoder.
+        self.refine = nn.Sequential(
+            conv_bn_relu(aspp_channels + low_level_channels, aspp_channels, 3),
+            conv_bn_relu(aspp_channels, aspp_channels, 3),
+        )
+        self.classifier = nn.Conv2d(aspp_channels, num_classes, 1)
+
+    def forward(self, low: Tensor, high: Tensor, size: Tuple[int, int]) -> Tensor:
+        low = self.low_project(low)
+        high = F.interpolate(
+            self.aspp(high), size=low.shape[-2:], mode="bilinear", align_corners=False
+        )
+        logits = self.classifier(self.refine(torch.cat([high, low], dim=1)))
+        return F.interpolate(logits, size=size, mode="bilinear", align_corners=False)
