@@ -1,0 +1,165 @@
+"""Type stubs and user documentation of graspsel's Rust core (``graspsel._core``)."""
+
+from typing import Any, Literal, Optional, Sequence, Union
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+#: Flatness values are compared on this grid when choosing the flattest candidate, so that
+#: values equal up to floating-point noise tie and the (row, column) tie-break decides.
+FLATNESS_RESOLUTION: float
+
+class InputError(ValueError):
+    """An argument has a wrong value or shape; the message starts with the argument's name."""
+
+class Camera:
+    """Pinhole intrinsics in pixels; optical frame x right, y down, z forward.
+
+    Args:
+        fx: focal length along u, > 0.
+        fy: focal length along v, > 0.
+        cx: principal point column.
+        cy: principal point row.
+    """
+
+    def __init__(self, fx: float, fy: float, cx: float, cy: float) -> None: ...
+    @staticmethod
+    def from_matrix(K: npt.ArrayLike) -> Camera:
+        """From a 3x3 matrix ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``."""
+    @property
+    def fx(self) -> float: ...
+    @property
+    def fy(self) -> float: ...
+    @property
+    def cx(self) -> float: ...
+    @property
+    def cy(self) -> float: ...
+    def matrix(self) -> npt.NDArray[np.float64]:
+        """The 3x3 intrinsic matrix K."""
+    def to_dict(self) -> dict[str, float]: ...
+    def __getnewargs__(self) -> tuple[float, float, float, float]: ...
+    def __eq__(self, other: object) -> bool: ...
+
+class Grasp:
+    """One grasp, chosen on one image side of the collar. Immutable.
+
+    The pose attributes are ``None`` unless ``select`` was given a camera.
+    """
+
+    @property
+    def side(self) -> Literal["left", "right"]:
+        """The image side of the collar's centre the pixel lies on."""
+    @property
+    def pixel(self) -> tuple[int, int]:
+        """(u, v): column and row."""
+    @property
+    def flatness(self) -> float:
+        """F at the pixel; lower is flatter."""
+    @property
+    def direction(self) -> tuple[float, float]:
+        """(K_cos, K_sin): unit image direction from the inner edge out to the outer edge."""
+    @property
+    def depth(self) -> float:
+        """Metres: the mean valid depth of the 4 neighbours."""
+    @property
+    def point_camera(self) -> Optional[tuple[float, float, float]]:
+        """The grasp point in the camera's optical frame, metres."""
+    @property
+    def point_base(self) -> Optional[tuple[float, float, float]]:
+        """The grasp point in the robot's base frame, metres."""
+    @property
+    def approach(self) -> Optional[tuple[float, float, float]]:
+        """Unit grasp direction d in the base frame, at 45° to base +x (the pose's z axis)."""
+    @property
+    def pose(self) -> Optional[npt.NDArray[np.float64]]:
+        """T_base_gripper, 4x4: z axis = approach, x axis = base x orthogonalised to it."""
+    @property
+    def quaternion(self) -> Optional[tuple[float, float, float, float]]:
+        """The pose's rotation as (x, y, z, w), w >= 0."""
+    def to_dict(self) -> dict[str, Any]:
+        """Plain Python values, ready for ``json.dump``."""
+
+class Selection:
+    """``select_report``'s result: the grasps and what led to them."""
+
+    @property
+    def grasps(self) -> list[Grasp]: ...
+    @property
+    def centre(self) -> Optional[tuple[float, float]]:
+        """Mean (u, v) of the collar's outer and inner pixels."""
+    @property
+    def n_outer(self) -> int: ...
+    @property
+    def n_inner(self) -> int: ...
+    @property
+    def left(self) -> dict[str, int]:
+        """``{"candidates": n, "skipped_no_depth": n}``: candidates with depth, and without."""
+    @property
+    def right(self) -> dict[str, int]: ...
+    def to_dict(self) -> dict[str, Any]: ...
+
+_Flatness = Literal["paper", "circular"]
+
+def select(
+    mask: npt.NDArray[np.integer[Any]],
+    depth: npt.NDArray[Union[np.uint16, np.uint32, np.float32, np.float64]],
+    *,
+    camera: Optional[Camera] = None,
+    T_base_camera: Optional[Union[npt.ArrayLike, Sequence[Sequence[float]]]] = None,
+    depth_scale: Optional[float] = None,
+    outer_label: int = 1,
+    inner_label: int = 2,
+    radius: int = 3,
+    min_neighbours: Optional[int] = None,
+    flatness: _Flatness = "paper",
+) -> list[Grasp]:
+    """Chooses at most one grasp per side of the collar, left first (SPEC §2-3).
+
+    Args:
+        mask: (H, W) label image of any integer dtype.
+        depth: (H, W) depth aligned with the mask; 0 and NaN mean no depth.
+        camera: intrinsics; with it the grasps carry 3-D points and poses.
+        T_base_camera: 4x4 rigid transform from the optical frame to the robot base; default
+            the camera looking along base +x (``default_T_base_camera()``).
+        depth_scale: metres per depth unit; default 0.001 for integer depth, 1.0 for float.
+        outer_label: the label of the collar's outer edge.
+        inner_label: the label of the collar's inner edge.
+        radius: half-width r of the (2r+1)x(2r+1) flatness window.
+        min_neighbours: fewest other outer pixels in the window for a candidate; default 2r.
+        flatness: "paper" (eq. 9) or "circular" (circular variance of the directions).
+
+    Raises:
+        InputError: a wrong shape or value; the message names the argument.
+        TypeError: an argument of the wrong type or dtype.
+    """
+
+def select_report(
+    mask: npt.NDArray[np.integer[Any]],
+    depth: npt.NDArray[Union[np.uint16, np.uint32, np.float32, np.float64]],
+    *,
+    camera: Optional[Camera] = None,
+    T_base_camera: Optional[Union[npt.ArrayLike, Sequence[Sequence[float]]]] = None,
+    depth_scale: Optional[float] = None,
+    outer_label: int = 1,
+    inner_label: int = 2,
+    radius: int = 3,
+    min_neighbours: Optional[int] = None,
+    flatness: _Flatness = "paper",
+) -> Selection:
+    """``select``, returning the grasps with the collar's centre and per-side candidate counts."""
+
+def flatness_map(
+    mask: npt.NDArray[np.integer[Any]],
+    *,
+    outer_label: int = 1,
+    inner_label: int = 2,
+    radius: int = 3,
+    min_neighbours: Optional[int] = None,
+    flatness: _Flatness = "paper",
+) -> npt.NDArray[np.float64]:
+    """F at every candidate outer pixel, NaN elsewhere: float64 (H, W), for plots and debugging."""
+
+def default_T_base_camera() -> npt.NDArray[np.float64]:
+    """SPEC §1's default: base x = optical z, base y = -optical x, base z = -optical y."""
