@@ -1,0 +1,194 @@
+"""The graspsel checkpoint format: one plain dict, written atomically, read with weights_only."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Dict, Mapping, Union
+
+import torch
+
+FORMAT = "graspsel-checkpoint"
+VERSION = 1
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+# Keys every checkpoint has; "optimizer", "augmenter" and "config" may be None.
+REQUIRED_KEYS = ("format", "version", "model", "state_dict", "normalization", "epoch")
+OPTIONAL_KEYS = ("optimizer", "augmenter", "config")
+
+# Input normalisation the model was trained with. rgb_mean/rgb_std apply to RGB in [0, 1];
+# depth_mean/depth_std (one value per depth channel) to depth in metres for raw depth (holes
+# are 0 m before normalising) or to HHA in [0, 1]; depth_scale is metres per unit of the
+# integer depth images the model was trained on, or None if that is not known.
+NORMALIZATION_KEYS = ("rgb_mean", "rgb_std", "depth_mean", "depth_std", "depth_scale")
+
+
+def default_normalization(*, depth_channels: int = 1) -> Dict[str, Any]:
+    """ImageNet RGB statistics and an identity depth normalisation, with no depth scale.
+
+    Args:
+        depth_channels: 1 for raw depth, 3 for HHA.
+    """
+    return {
+        "rgb_mean": [0.485, 0.456, 0.406],
+        "rgb_std": [0.229, 0.224, 0.225],
+        "depth_mean": [0.0] * depth_channels,
+        "depth_std": [1.0] * depth_channels,
+        "depth_scale": None,
+    }
+
+
+def validate_normalization(normalization: Any) -> Dict[str, Any]:
+    """Check a normalisation dict and return it with plain float lists.
+
+    Args:
+        normalization: a mapping with the keys of :data:`NORMALIZATION_KEYS`.
+    """
+    if not isinstance(normalization, Mapping):
+        raise ValueError(f"normalization must be a dict, got {type(normalization).__name__}")
+    missing = [k for k in NORMALIZATION_KEYS if k not in normalization]
+    if missing:
+        raise ValueError(f"normalization lacks {missing}")
+    out: Dict[str, Any] = dict(normalization)
+    for key, length in (("rgb_mean", 3), ("rgb_std", 3), ("depth_mean", None), ("depth_std", None)):
+        values = normalization[key]
+        try:
+            values = [float(v) for v in values]
+        except (TypeError, ValueError):
+            raise ValueError(f"normalization[{key!r}] must be a list of numbers") from None
+        if length is not None and len(values) != length:
+            raise ValueError(f"normalization[{key!r}] must have {length} values")
+        if key.endswith("std") and any(v <= 0 for v in values):
+            raise ValueError(f"normalization[{key!r}] must be positive")
+        out[key] = values
+    if len(out["depth_mean"]) != len(out["depth_std"]):
+        raise ValueError("normalization depth_mean and depth_std differ in length")
+    scale = normalization["depth_scale"]
+    if scale is not None:
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not scale > 0:
+            raise ValueError(f"normalization['depth_scale'] must be positive or None, got {scale}")
+        out["depth_scale"] = float(scale)
+    return out
+
+
+def _check_plain(value: Any, where: str) -> None:
+    """Refuse anything ``torch.load(weights_only=True)`` would refuse to read back."""
+    if value is None or isinstance(value, (bool, int, float, str, torch.Tensor)):
+        return
+    if isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            _check_plain(item, f"{where}[{i}]")
+        return
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, (str, int)):
+                raise ValueError(f"{where} has a key of type {type(key).__name__}")
+            _check_plain(item, f"{where}[{key!r}]")
+        return
+    raise ValueError(
+        f"{where} is a {type(value).__name__}; checkpoints hold only plain types and tensors"
+    )
+
+
+def save_checkpoint(
+    path: PathLike,
+    *,
+    model_name: str,
+    model_kwargs: Mapping[str, Any],
+    state_dict: Mapping[str, torch.Tensor],
+    normalization: Mapping[str, Any],
+    epoch: int = 0,
+    optimizer: Mapping[str, Any] | None = None,
+    augmenter: Mapping[str, Any] | None = None,
+    config: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write a checkpoint; a crash mid-write leaves the old file, never a truncated one.
+
+    ``model_kwargs`` loses ``weights_path``: the state dict already holds the weights, and a
+    checkpoint must load on a machine without the ImageNet file.
+
+    Args:
+        path: the file to write; its directory must exist.
+        model_name: the registry name (``graspsel.models.list_models()``).
+        model_kwargs: the builder's keyword arguments, e.g. ``{"backbone": "resnet101"}``.
+        state_dict: ``model.state_dict()``.
+        normalization: the input normalisation (:func:`default_normalization` shows the keys).
+        epoch: the number of finished epochs.
+        optimizer: ``optimizer.state_dict()``, if training is to be resumed.
+        augmenter: the adversarial augmenter's state dict.
+        config: the resolved training configuration (plain types).
+    """
+    path = Path(path)
+    kwargs = {k: v for k, v in dict(model_kwargs).items() if k != "weights_path"}
+    data: Dict[str, Any] = {
+        "format": FORMAT,
+        "version": VERSION,
+        "model": {"name": str(model_name), "kwargs": kwargs},
+        "state_dict": dict(state_dict),
+        "normalization": validate_normalization(normalization),
+        "epoch": int(epoch),
+        "optimizer": None if optimizer is None else dict(optimizer),
+        "augmenter": None if augmenter is None else dict(augmenter),
+        "config": None if config is None else dict(config),
+    }
+    for key, value in data.items():
+        _check_plain(value, key)
+    directory = path.parent if str(path.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            torch.save(data, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_checkpoint(path: PathLike, *, map_location: Any = "cpu") -> Dict[str, Any]:
+    """Read and validate a checkpoint written by :func:`save_checkpoint`.
+
+    Args:
+        path: the checkpoint file.
+        map_location: where tensors are put, as for ``torch.load``.
+    """
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"checkpoint {os.fspath(path)!r} is not a file")
+    try:
+        data = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError...
+        raise ValueError(
+            f"{os.fspath(path)!r} is not a readable graspsel checkpoint: {exc}"
+        ) from exc
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ValueError(f"{os.fspath(path)!r} is not a graspsel checkpoint (format != {FORMAT!r})")
+    version = data.get("version")
+    if not isinstance(version, int) or version > VERSION or version < 1:
+        raise ValueError(
+            f"{os.fspath(path)!r} has checkpoint version {version!r}; this graspsel reads "
+            f"versions 1..{VERSION}"
+        )
+    missing = [k for k in REQUIRED_KEYS if k not in data]
+    if missing:
+        raise ValueError(f"{os.fspath(path)!r} lacks the checkpoint keys {missing}")
+    model = data["model"]
+    if (
+        not isinstance(model, dict)
+        or not isinstance(model.get("name"), str)
+        or not isinstance(model.get("kwargs"), dict)
+    ):
+        raise ValueError(f"{os.fspath(path)!r}: 'model' must be {{'name': str, 'kwargs': dict}}")
+    if not isinstance(data["state_dict"], dict):
+        raise ValueError(f"{os.fspath(path)!r}: 'state_dict' must be a dict")
+    try:
+        data["normalization"] = validate_normalization(data["normalization"])
+    except ValueError as exc:
+        raise ValueError(f"{os.fspath(path)!r}: {exc}") from None
+    for key in OPTIONAL_KEYS:
+        data.setdefault(key, None)
+    return data

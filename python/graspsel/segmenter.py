@@ -1,0 +1,251 @@
+"""Inference: a trained model and its input normalisation, from images to a label mask."""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Dict, Mapping, Tuple, Union
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from graspsel.checkpoint import load_checkpoint, validate_normalization
+from graspsel.models import create
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+class NormalizedModel(nn.Module):
+    """A segmentation model with its input normalisation built in.
+
+    Inputs are what a camera gives, as float tensors: ``rgb (N, 3, H, W)`` in 0..255 and
+    ``depth (N, 1, H, W)`` in metres, where 0, NaN and inf mean "no depth" (HHA depth is
+    ``(N, 3, H, W)`` in 0..255). The output is the class logits ``(N, C, H, W)``. This is the
+    module that ONNX export writes out, so a deployment needs no Python-side preprocessing.
+
+    Args:
+        model: a graspsel model, called as ``model(rgb, depth)``.
+        normalization: a validated normalisation dict (see ``graspsel.checkpoint``).
+    """
+
+    def __init__(self, model: nn.Module, normalization: Mapping[str, Any]) -> None:
+        super().__init__()
+        self.model = model
+        self.uses_depth = bool(getattr(model, "uses_depth", True))
+        self.depth_channels = int(getattr(model, "depth_channels", 1)) if self.uses_depth else 0
+        self.num_classes = int(model.num_classes)
+        norm = validate_normalization(normalization)
+        if self.uses_depth and len(norm["depth_mean"]) != self.depth_channels:
+            raise ValueError(
+                f"normalization has {len(norm['depth_mean'])} depth statistics but the model "
+                f"takes {self.depth_channels} depth channels"
+            )
+
+        def column(values: Any) -> Tensor:
+            return torch.tensor(values, dtype=torch.float32).view(1, -1, 1, 1)
+
+        # 1/255 folded into the RGB statistics: (x/255 - mean)/std = (x - 255 mean)/(255 std).
+        self.register_buffer("rgb_mean", column(norm["rgb_mean"]) * 255.0)
+        self.register_buffer("rgb_std", column(norm["rgb_std"]) * 255.0)
+        depth_unit = 255.0 if self.depth_channels == 3 else 1.0
+        if self.uses_depth:
+            self.register_buffer("depth_mean", column(norm["depth_mean"]) * depth_unit)
+            self.register_buffer("depth_std", column(norm["depth_std"]) * depth_unit)
+        else:
+            self.register_buffer("depth_mean", torch.zeros(1, 1, 1, 1))
+            self.register_buffer("depth_std", torch.ones(1, 1, 1, 1))
+
+    def normalize(self, rgb: Tensor, depth: Tensor | None) -> Tuple[Tensor, Tensor | None]:
+        """Normalise camera-scale inputs as the model was trained on them."""
+        rgb = (rgb - self.rgb_mean) / self.rgb_std
+        if depth is not None and self.uses_depth:
+            depth = torch.where(torch.isfinite(depth), depth, torch.zeros_like(depth))
+            depth = (depth - self.depth_mean) / self.depth_std
+        return rgb, depth
+
+    def depth_fill(self) -> Tensor:
+        """The normalised value of "no depth" (0), used for padding."""
+        return (-self.depth_mean / self.depth_std).view(1, -1, 1, 1)
+
+    def forward(self, rgb: Tensor, depth: Tensor) -> Tensor:
+        rgb, depth = self.normalize(rgb, depth)
+        return self.model(rgb, depth)
+
+
+def _pick_device(device: Union[str, torch.device, None]) -> torch.device:
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+class Segmenter:
+    """Segments aligned RGB-D frames into background, outer edge, inner edge and cloth.
+
+    Typical use::
+
+        seg = Segmenter.from_checkpoint("bifcnet.pt")
+        labels = seg.predict(rgb, depth_mm, depth_scale=0.001)
+
+    Args:
+        model: a graspsel model (``graspsel.models.create(...)``) with trained weights.
+        normalization: the input normalisation it was trained with.
+        device: ``"cpu"``, ``"cuda"``, ``"cuda:1"``...; None picks CUDA when available.
+        pad_multiple: inputs are padded on the bottom and right to a multiple of this (the
+            encoder's output stride), with the mean colour and "no depth", so that the feature
+            grid lines up with the image as in training; 1 turns padding off.
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        normalization: Mapping[str, Any],
+        *,
+        device: Union[str, torch.device, None] = None,
+        pad_multiple: int = 16,
+    ) -> None:
+        if pad_multiple < 1:
+            raise ValueError(f"pad_multiple must be at least 1, got {pad_multiple}")
+        self.device = _pick_device(device)
+        self.module = NormalizedModel(model, normalization).to(self.device).eval()
+        if self.module.num_classes > 256:
+            raise ValueError("a uint8 label mask holds at most 256 classes")
+        self.normalization: Dict[str, Any] = validate_normalization(normalization)
+        self.pad_multiple = pad_multiple
+
+    @classmethod
+    def from_checkpoint(
+        cls,
+        path: PathLike,
+        device: Union[str, torch.device, None] = None,
+        *,
+        pad_multiple: int = 16,
+    ) -> Segmenter:
+        """Build the checkpoint's model, load its weights and its normalisation.
+
+        Args:
+            path: a file written by ``graspsel.checkpoint.save_checkpoint``.
+            device: as for :class:`Segmenter`.
+            pad_multiple: as for :class:`Segmenter`.
+        """
+        data = load_checkpoint(path, map_location="cpu")
+        model = create(data["model"]["name"], **data["model"]["kwargs"])
+        try:
+            model.load_state_dict(data["state_dict"], strict=True)
+        except RuntimeError as exc:
+            raise ValueError(
+                f"{os.fspath(path)!r}: the state dict does not fit model "
+                f"{data['model']['name']!r} with {data['model']['kwargs']}: {exc}"
+            ) from None
+        return cls(model, data["normalization"], device=device, pad_multiple=pad_multiple)
+
+    @property
+    def num_classes(self) -> int:
+        """Number of classes the model predicts."""
+        return self.module.num_classes
+
+    def _rgb_tensor(self, rgb: Any) -> Tensor:
+        if not isinstance(rgb, np.ndarray):
+            raise ValueError(f"rgb must be a numpy array, got {type(rgb).__name__}")
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise ValueError(f"rgb must have shape (H, W, 3), got {rgb.shape}")
+        if rgb.dtype != np.uint8:
+            raise ValueError(f"rgb must be uint8, got {rgb.dtype}")
+        if rgb.shape[0] == 0 or rgb.shape[1] == 0:
+            raise ValueError(f"rgb is empty: shape {rgb.shape}")
+        t = torch.from_numpy(np.ascontiguousarray(rgb)).to(self.device)
+        return t.permute(2, 0, 1).unsqueeze(0).float()
+
+    def _depth_tensor(self, depth: Any, size: Tuple[int, int], depth_scale: float | None) -> Tensor:
+        if not isinstance(depth, np.ndarray):
+            raise ValueError(f"depth must be a numpy array, got {type(depth).__name__}")
+        if self.module.depth_channels == 3:
+            if depth.ndim != 3 or depth.shape[2] != 3:
+                raise ValueError(f"depth (HHA) must have shape (H, W, 3), got {depth.shape}")
+            if depth.dtype != np.uint8:
+                raise ValueError(f"depth (HHA) must be uint8, got {depth.dtype}")
+            if depth.shape[:2] != size:
+                raise ValueError(f"depth is {depth.shape[:2]} but rgb is {size}")
+            if depth_scale is not None:
+                raise ValueError("depth_scale does not apply to HHA depth")
+            t = torch.from_numpy(np.ascontiguousarray(depth)).to(self.device)
+            return t.permute(2, 0, 1).unsqueeze(0).float()
+        if depth.ndim != 2:
+            raise ValueError(f"depth must have shape (H, W), got {depth.shape}")
+        if depth.shape != size:
+            raise ValueError(f"depth is {depth.shape} but rgb is {size}")
+        if depth.dtype == np.uint16:
+            scale = depth_scale if depth_scale is not None else self.normalization["depth_scale"]
+            if scale is None:
+                raise ValueError(
+                    "depth is uint16 but no depth_scale was given and the checkpoint has none; "
+                    "pass depth_scale (metres per unit, e.g. 0.001 for millimetres)"
+                )
+            if not scale > 0:
+                raise ValueError(f"depth_scale must be positive, got {scale}")
+            metres = depth.astype(np.float32) * np.float32(scale)
+        elif depth.dtype in (np.float32, np.float64):
+            if depth_scale is not None:
+                raise ValueError(
+                    "depth_scale applies to uint16 depth only; float depth is in metres"
+                )
+            metres = depth.astype(np.float32)
+        else:
+            raise ValueError(
+                "depth must be uint16 (sensor units) or float32/float64 (metres), "
+                f"got {depth.dtype}"
+            )
+        return torch.from_numpy(np.ascontiguousarray(metres)).to(self.device)[None, None]
+
+    def predict(
+        self,
+        rgb: np.ndarray,
+        depth: np.ndarray | None = None,
+        *,
+        depth_scale: float | None = None,
+        return_probs: bool = False,
+    ) -> Union[np.ndarray, Tuple[np.ndarray, np.ndarray]]:
+        """Segment one aligned RGB-D frame.
+
+        Args:
+            rgb: ``uint8 (H, W, 3)``, RGB channel order.
+            depth: ``uint16 (H, W)`` in sensor units or ``float32/64 (H, W)`` in metres (0 and
+                NaN mean no depth); ``uint8 (H, W, 3)`` for an HHA model; may be None for the
+                RGB-only model.
+            depth_scale: metres per unit of uint16 depth; defaults to the checkpoint's.
+            return_probs: also return the class probabilities.
+
+        Returns:
+            The ``uint8 (H, W)`` label mask, and with ``return_probs`` also the ``float32
+            (C, H, W)`` softmax probabilities.
+        """
+        rgb_t = self._rgb_tensor(rgb)
+        size = (rgb.shape[0], rgb.shape[1])
+        if depth is None:
+            if self.module.uses_depth:
+                raise ValueError("depth is required by this RGB-D model")
+            depth_t = None
+        else:
+            depth_t = self._depth_tensor(depth, size, depth_scale)
+        with torch.inference_mode():
+            logits = self._logits(rgb_t, depth_t)
+            probs = torch.softmax(logits[0], dim=0)
+            labels = probs.argmax(dim=0).to(torch.uint8)
+        mask = labels.cpu().numpy()
+        if return_probs:
+            return mask, probs.float().cpu().numpy()
+        return mask
+
+    def _logits(self, rgb: Tensor, depth: Tensor | None) -> Tensor:
+        height, width = rgb.shape[-2:]
+        rgb, depth = self.module.normalize(rgb, depth)
+        pad_h = -height % self.pad_multiple
+        pad_w = -width % self.pad_multiple
+        if pad_h or pad_w:
+            # Mean colour (0 after normalising) and "no depth": the modalities' neutral values.
+            rgb = F.pad(rgb, (0, pad_w, 0, pad_h))
+            if depth is not None:
+                fill = self.module.depth_fill()
+                depth = F.pad(depth - fill, (0, pad_w, 0, pad_h)) + fill
+        logits = self.module.model(rgb, depth)
+        return logits[..., :height, :width]

@@ -1,0 +1,266 @@
+"""Tests of the encoders, the registry and the three segmentation models on tiny inputs."""
+
+from __future__ import annotations
+
+import pytest
+
+torch = pytest.importorskip("torch")
+torchvision = pytest.importorskip("torchvision")
+from torch import nn  # noqa: E402
+
+from graspsel import models  # noqa: E402
+from graspsel.models import _registry  # noqa: E402
+from graspsel.models.encoders import ResNetEncoder  # noqa: E402
+
+VARIANTS = ("bifcnet", "stacking", "deeplabv3plus_rgb")
+CHANNELS = {
+    "resnet18": (64, 64, 128, 256, 512),
+    "resnet34": (64, 64, 128, 256, 512),
+    "resnet50": (64, 256, 512, 1024, 2048),
+    "resnet101": (64, 256, 512, 1024, 2048),
+}
+
+
+def n_params(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def inputs(batch: int, height: int, width: int, depth_channels: int = 1):
+    return torch.randn(batch, 3, height, width), torch.randn(batch, depth_channels, height, width)
+
+
+def test_models_registry_lists_the_three_variants():
+    assert models.list_models() == sorted(VARIANTS)
+
+
+def test_models_create_unknown_name_lists_known_models():
+    with pytest.raises(ValueError, match=r"unknown model 'fcn'.*bifcnet.*deeplabv3plus_rgb"):
+        models.create("fcn")
+
+
+def test_models_registering_a_name_twice_is_an_error():
+    @models.register_model(name="_test_tiny")
+    def tiny(*, num_classes: int = 2) -> nn.Module:
+        return nn.Conv2d(3, num_classes, 1)
+
+    try:
+        assert isinstance(models.create("_test_tiny", num_classes=3), nn.Conv2d)
+        with pytest.raises(ValueError, match="already registered"):
+            models.register_model(tiny, name="_test_tiny")
+    finally:
+        del _registry._BUILDERS["_test_tiny"]
+
+
+def test_models_builders_are_keyword_only():
+    with pytest.raises(TypeError):
+        models.bifcnet("resnet18")  # type: ignore[misc]
+
+
+def test_models_unknown_backbone_and_bad_arguments():
+    with pytest.raises(ValueError, match="unknown backbone 'resnet9'"):
+        models.bifcnet(backbone="resnet9")
+    with pytest.raises(ValueError, match="in_channels"):
+        models.bifcnet(backbone="resnet18", depth_channels=2)
+    with pytest.raises(ValueError, match="num_classes"):
+        models.stacking(backbone="resnet18", num_classes=0)
+
+
+@pytest.mark.parametrize("backbone", ["resnet18", "resnet34", "resnet50"])
+def test_models_encoder_strides_and_channels(backbone):
+    torch.manual_seed(0)
+    enc = ResNetEncoder(backbone, in_channels=1).eval()
+    assert enc.out_channels == CHANNELS[backbone]
+    with torch.no_grad():
+        feats = enc(torch.randn(1, 1, 64, 48))
+    # strides 2, 4, 8, 16 and 16 again: the last stage is dilated, not strided
+    assert [tuple(f.shape[1:]) for f in feats] == [
+        (c, 64 // s, 48 // s) for c, s in zip(CHANNELS[backbone], (2, 4, 8, 16, 16))
+    ]
+
+
+@pytest.mark.parametrize("backbone", ["resnet18", "resnet50"])
+def test_models_last_stage_is_dilated_like_torchvision(backbone):
+    enc = ResNetEncoder(backbone)
+    stage = enc.stages[3]
+    convs = [m for m in stage.modules() if isinstance(m, nn.Conv2d)]
+    assert all(c.stride == (1, 1) for c in convs)
+    # torchvision's replace_stride_with_dilation: the first block keeps dilation 1,
+    # every later 3x3 convolution gets dilation 2.
+    first = {m.dilation for m in stage[0].modules() if isinstance(m, nn.Conv2d)}
+    later = {
+        m.dilation
+        for block in list(stage)[1:]
+        for m in block.modules()
+        if isinstance(m, nn.Conv2d) and m.kernel_size == (3, 3)
+    }
+    assert first == {(1, 1)} and later == {(2, 2)}
+
+
+@pytest.mark.parametrize("name", VARIANTS)
+@pytest.mark.parametrize("size", [(64, 64), (75, 61)])
+def test_models_forward_backward_resnet18(name, size):
+    torch.manual_seed(0)
+    model = models.create(name, backbone="resnet18", num_classes=4)
+    rgb, depth = inputs(2, *size)
+    out = model(rgb, depth)
+    assert out.shape == (2, 4, *size)
+    assert torch.isfinite(out).all()
+    out.logsumexp(dim=1).mean().backward()
+    grads = [p.grad for p in model.parameters()]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+    # the first stem, far from the loss, still learns
+    assert model.rgb_encoder.stem.conv1.weight.grad.abs().sum() > 0
+    if name != "deeplabv3plus_rgb":
+        assert model.depth_encoder.stem.conv1.weight.grad.abs().sum() > 0
+
+
+def test_models_fusion_is_a_module_list_over_the_four_stages():
+    model = models.bifcnet(backbone="resnet18")
+    assert isinstance(model.fusions, nn.ModuleList) and len(model.fusions) == 4
+    assert all(type(f).__name__ == "FractalCrossFusion" for f in model.fusions)
+    stacking = models.stacking(backbone="resnet18")
+    assert all(type(f).__name__ == "StackingFusion" for f in stacking.fusions)
+
+
+def test_models_fused_map_feeds_both_branches_and_the_decoder():
+    # Record what every stage receives: stage i+1 of both branches must get the stage-i
+    # output plus f_i; the decoder gets f_1 and f_4.
+    torch.manual_seed(0)
+    model = models.bifcnet(backbone="resnet18").eval()
+    seen = {}
+
+    def keep(name):
+        def hook(module, args, output):
+            seen[name] = (args, output)
+
+        return hook
+
+    for i in range(4):
+        model.rgb_encoder.stages[i].register_forward_hook(keep(f"rgb{i}"))
+        model.depth_encoder.stages[i].register_forward_hook(keep(f"depth{i}"))
+        model.fusions[i].register_forward_hook(keep(f"fuse{i}"))
+    model.decoder.register_forward_hook(keep("decoder"))
+    with torch.no_grad():
+        model(*inputs(1, 64, 64))
+    for i in range(3):
+        f = seen[f"fuse{i}"][1]
+        for branch in ("rgb", "depth"):
+            torch.testing.assert_close(seen[f"{branch}{i + 1}"][0][0], seen[f"{branch}{i}"][1] + f)
+    low, high, _ = seen["decoder"][0]
+    assert torch.equal(low, seen["fuse0"][1]) and torch.equal(high, seen["fuse3"][1])
+
+
+def test_models_hha_depth_and_class_count():
+    torch.manual_seed(0)
+    model = models.bifcnet(backbone="resnet18", depth_channels=3, num_classes=41).eval()
+    with torch.no_grad():
+        out = model(*inputs(1, 40, 56, depth_channels=3))
+    assert out.shape == (1, 41, 40, 56)
+
+
+@pytest.mark.parametrize("backbone", ["resnet34", "resnet50"])
+def test_models_deeper_backbones_construct_and_run(backbone):
+    torch.manual_seed(0)
+    counts = {}
+    for name in VARIANTS:
+        model = models.create(name, backbone=backbone).eval()
+        counts[name] = n_params(model)
+        with torch.no_grad():
+            out = model(*inputs(1, 33, 47))
+        assert out.shape == (1, 4, 33, 47) and torch.isfinite(out).all()
+    print(backbone, counts)
+    assert counts["deeplabv3plus_rgb"] < counts["stacking"] < counts["bifcnet"]
+
+
+def test_models_parameter_counts_order_by_depth_and_variant():
+    counts = {
+        (b, v): n_params(models.create(v, backbone=b))
+        for b in ("resnet18", "resnet101")
+        for v in VARIANTS
+    }
+    print({f"{b}/{v}": n for (b, v), n in counts.items()})
+    for b in ("resnet18", "resnet101"):
+        assert counts[b, "deeplabv3plus_rgb"] < counts[b, "stacking"] < counts[b, "bifcnet"]
+    for v in VARIANTS:
+        assert counts["resnet18", v] < counts["resnet101", v]
+    # ResNet-101 without its classifier has 42.5 M parameters; two of them plus fusion and
+    # decoder put BiFCNet-101 above 100 M.
+    assert 100e6 < counts["resnet101", "bifcnet"] < 130e6
+
+
+def test_models_output_is_deterministic_for_a_seed():
+    outs = []
+    for _ in range(2):
+        torch.manual_seed(7)
+        model = models.bifcnet(backbone="resnet18").eval()
+        with torch.no_grad():
+            outs.append(model(*inputs(1, 32, 32)))
+    assert torch.equal(outs[0], outs[1])
+
+
+def test_models_eval_output_does_not_depend_on_the_batch():
+    torch.manual_seed(0)
+    model = models.bifcnet(backbone="resnet18").eval()
+    rgb, depth = inputs(3, 32, 48)
+    with torch.no_grad():
+        together = model(rgb, depth)
+        alone = torch.cat([model(rgb[i : i + 1], depth[i : i + 1]) for i in range(3)])
+    torch.testing.assert_close(together, alone, atol=1e-5, rtol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def resnet18_weights(tmp_path_factory):
+    torch.manual_seed(11)
+    net = torchvision.models.resnet18(weights=None)
+    state = net.state_dict()
+    path = tmp_path_factory.mktemp("weights") / "resnet18.pth"
+    torch.save(state, path)
+    return path, state
+
+
+@pytest.mark.parametrize("name", VARIANTS)
+def test_models_weights_path_loads_both_encoders(name, resnet18_weights):
+    path, state = resnet18_weights
+    model = models.create(name, backbone="resnet18", weights_path=path)
+    enc = model.rgb_encoder
+    assert torch.equal(enc.stem.conv1.weight, state["conv1.weight"])
+    assert torch.equal(enc.stages[0].layer1[1].conv2.weight, state["layer1.1.conv2.weight"])
+    assert torch.equal(enc.stages[3][1].bn2.running_var, state["layer4.1.bn2.running_var"])
+    if name != "deeplabv3plus_rgb":
+        dep = model.depth_encoder
+        assert dep.stem.conv1.weight.shape == (64, 1, 7, 7)
+        torch.testing.assert_close(
+            dep.stem.conv1.weight, state["conv1.weight"].sum(dim=1, keepdim=True)
+        )
+        assert torch.equal(
+            dep.stages[2][0].downsample[0].weight, state["layer3.0.downsample.0.weight"]
+        )
+
+
+def test_models_weights_path_hha_stem_copies_rgb_kernels(resnet18_weights):
+    path, state = resnet18_weights
+    model = models.bifcnet(backbone="resnet18", depth_channels=3, weights_path=path)
+    assert torch.equal(model.depth_encoder.stem.conv1.weight, state["conv1.weight"])
+
+
+def test_models_weights_path_errors(resnet18_weights, tmp_path):
+    path, _ = resnet18_weights
+    with pytest.raises(ValueError, match="does not fit a resnet34"):
+        models.bifcnet(backbone="resnet34", weights_path=path)
+    with pytest.raises(FileNotFoundError, match="weights_path"):
+        models.bifcnet(backbone="resnet18", weights_path=tmp_path / "missing.pth")
+    odd = tmp_path / "odd.pth"
+    torch.save({"encoder.weight": torch.zeros(1)}, odd)
+    with pytest.raises(ValueError, match="unexpected keys"):
+        models.stacking(backbone="resnet18", weights_path=odd)
+
+
+def test_models_never_download(monkeypatch, resnet18_weights):
+    def refuse(*args, **kwargs):
+        raise AssertionError("a model tried to download weights")
+
+    monkeypatch.setattr(torch.hub, "load_state_dict_from_url", refuse)
+    monkeypatch.setattr(torch.hub, "download_url_to_file", refuse)
+    for name in VARIANTS:
+        models.create(name, backbone="resnet18")
+        models.create(name, backbone="resnet18", weights_path=resnet18_weights[0])
