@@ -1,0 +1,199 @@
+"""ONNX export of a trained segmenter, and the `graspsel export` subcommand."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import warnings
+from pathlib import Path
+from typing import Any, Sequence, Tuple, Union
+
+from graspsel._optional import require
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+# ONNX opset of the exported graph: every op BiFCNet needs exists there, and onnxruntime
+# releases from 1.14 on run it.
+DEFAULT_OPSET = 17
+
+INPUT_NAMES = ("rgb", "depth")
+OUTPUT_NAMES = ("logits",)
+
+
+def example_inputs(module: Any, height: int, width: int, *, seed: int = 0) -> Tuple[Any, Any]:
+    """Camera-like example inputs for ``module`` (a ``NormalizedModel``): RGB 0..255, depth in
+    metres with a few holes (HHA 0..255 for a 3-channel depth model).
+
+    Args:
+        module: the model to feed; its ``depth_channels`` sets the depth shape.
+        height: image height.
+        width: image width.
+        seed: seed of the generator, so that checks are reproducible.
+    """
+    torch = require("torch")
+    gen = torch.Generator().manual_seed(seed)
+    rgb = torch.rand(1, 3, height, width, generator=gen) * 255.0
+    channels = max(1, module.depth_channels)
+    if module.depth_channels == 3:
+        depth = torch.rand(1, 3, height, width, generator=gen) * 255.0
+    else:
+        depth = 0.4 + 1.6 * torch.rand(1, channels, height, width, generator=gen)
+        depth[torch.rand(1, channels, height, width, generator=gen) < 0.05] = 0.0
+    return rgb, depth
+
+
+def export_onnx(
+    segmenter: Any,
+    path: PathLike,
+    *,
+    height: int = 64,
+    width: int = 64,
+    opset: int = DEFAULT_OPSET,
+) -> Path:
+    """Write ``segmenter``'s model, normalisation included, as an ONNX graph.
+
+    The graph has inputs ``rgb float32 (N, 3, H, W)`` in 0..255 and ``depth float32
+    (N, 1, H, W)`` in metres (0, NaN = no depth; ``(N, 3, H, W)`` 0..255 for HHA), and output
+    ``logits float32 (N, C, H, W)``; N, H and W are dynamic. It does not pad: it equals
+    ``Segmenter(..., pad_multiple=1)``; pad to a multiple of 16 outside for the default.
+
+    This uses torch's TorchScript-based exporter (``dynamo=False``). The newer
+    ``torch.export`` path, the default since torch 2.9, needs the ``onnxscript`` package,
+    which graspsel does not depend on; the TorchScript path handles this model's dynamic
+    sizes and needs nothing beyond torch and onnx.
+
+    Args:
+        segmenter: a ``graspsel.Segmenter``.
+        path: the ``.onnx`` file to write.
+        height: height of the example input used for tracing (any size works afterwards).
+        width: width of the example input.
+        opset: the ONNX opset to target.
+    """
+    torch = require("torch")
+    require("onnx")  # the TorchScript exporter serialises through it
+    module = segmenter.module
+    path = Path(path)
+    device = next(module.parameters()).device
+    rgb, depth = example_inputs(module, height, width)
+    dynamic = {"rgb": {0: "batch", 2: "height", 3: "width"}}
+    dynamic["depth"] = {0: "batch", 2: "height", 3: "width"}
+    dynamic["logits"] = {0: "batch", 2: "height", 3: "width"}
+    was_training = module.training
+    module.eval()
+    try:
+        with warnings.catch_warnings():
+            # The legacy exporter is a deliberate choice (see above); its deprecation notices
+            # tell the caller nothing they can act on.
+            warnings.filterwarnings(
+                "ignore",
+                message="You are using the legacy TorchScript-based ONNX export",
+                category=DeprecationWarning,
+            )
+            warnings.filterwarnings(
+                "ignore", message="The feature will be removed", category=DeprecationWarning
+            )
+            with torch.no_grad():
+                torch.onnx.export(
+                    module,
+                    (rgb.to(device), depth.to(device)),
+                    str(path),
+                    input_names=list(INPUT_NAMES),
+                    output_names=list(OUTPUT_NAMES),
+                    dynamic_axes=dynamic,
+                    opset_version=opset,
+                    do_constant_folding=True,
+                    dynamo=False,
+                )
+    finally:
+        module.train(was_training)
+    _fix_class_dim(path, module.num_classes)
+    return path
+
+
+def _fix_class_dim(path: Path, num_classes: int) -> None:
+    """Write the number of classes into the output shape.
+
+    The exporter names the class axis after the final Resize node although it is fixed;
+    a concrete value tells consumers (TensorRT, onnxruntime's shape checks) what to expect.
+    """
+    onnx = require("onnx")
+    model = onnx.load(str(path))
+    dim = model.graph.output[0].type.tensor_type.shape.dim[1]
+    dim.Clear()
+    dim.dim_value = num_classes
+    onnx.save(model, str(path))
+
+
+def check_onnx(
+    segmenter: Any,
+    path: PathLike,
+    sizes: Sequence[Tuple[int, int]] = ((64, 64), (75, 61)),
+) -> float:
+    """Run the ONNX file through onnxruntime and return the largest difference to PyTorch.
+
+    Args:
+        segmenter: the ``graspsel.Segmenter`` that was exported.
+        path: the ``.onnx`` file.
+        sizes: (height, width) pairs to compare at; two sizes check that H and W are dynamic.
+    """
+    torch = require("torch")
+    ort = require("onnxruntime")
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    feeds_names = {i.name for i in session.get_inputs()}
+    module = segmenter.module.eval()
+    device = next(module.parameters()).device
+    worst = 0.0
+    for i, (height, width) in enumerate(sizes):
+        rgb, depth = example_inputs(module, height, width, seed=i + 1)
+        with torch.no_grad():
+            expected = module(rgb.to(device), depth.to(device)).cpu().numpy()
+        feeds = {"rgb": rgb.numpy(), "depth": depth.numpy()}
+        got = session.run(None, {k: v for k, v in feeds.items() if k in feeds_names})[0]
+        if got.shape != expected.shape:
+            raise ValueError(f"ONNX output has shape {got.shape}, PyTorch {expected.shape}")
+        worst = max(worst, float(abs(got - expected).max()))
+    return worst
+
+
+def register(subparsers: Any) -> None:
+    """Add ``graspsel export`` to the CLI.
+
+    Args:
+        subparsers: the object ``ArgumentParser.add_subparsers`` returned.
+    """
+    parser = subparsers.add_parser(
+        "export",
+        help="export a trained checkpoint to ONNX",
+        description="Write a checkpoint's model, input normalisation included, as ONNX with "
+        "inputs rgb (N,3,H,W, 0..255) and depth (N,1,H,W, metres), output logits (N,C,H,W); "
+        "N, H and W are dynamic.",
+    )
+    parser.add_argument("--checkpoint", required=True, help="graspsel checkpoint (.pt)")
+    parser.add_argument("--onnx", required=True, help="ONNX file to write")
+    parser.add_argument("--opset", type=int, default=DEFAULT_OPSET, help="ONNX opset")
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="run the file through onnxruntime at two sizes and compare with PyTorch",
+    )
+    parser.add_argument(
+        "--tolerance", type=float, default=1e-4, help="largest difference --check accepts"
+    )
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``graspsel export``."""
+    from graspsel.segmenter import Segmenter
+
+    segmenter = Segmenter.from_checkpoint(args.checkpoint, device="cpu")
+    path = export_onnx(segmenter, args.onnx, opset=args.opset)
+    print(f"wrote {path}")
+    if args.check:
+        diff = check_onnx(segmenter, path)
+        print(f"onnxruntime vs PyTorch: max |difference| = {diff:.3g}")
+        if not diff <= args.tolerance:
+            print(f"error: difference above the tolerance {args.tolerance:g}", file=sys.stderr)
+            return 1
+    return 0

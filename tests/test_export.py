@@ -1,0 +1,109 @@
+"""Tests of ONNX export: onnxruntime matches PyTorch at two sizes; the CLI subcommand."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+onnx = pytest.importorskip("onnx")
+ort = pytest.importorskip("onnxruntime")
+
+from graspsel import export, models  # noqa: E402
+from graspsel.checkpoint import save_checkpoint  # noqa: E402
+from graspsel.segmenter import Segmenter  # noqa: E402
+
+NORM = {
+    "rgb_mean": [0.4, 0.5, 0.6],
+    "rgb_std": [0.2, 0.25, 0.3],
+    "depth_mean": [1.2],
+    "depth_std": [0.4],
+    "depth_scale": 0.001,
+}
+
+
+def randomised(model):
+    gen = torch.Generator().manual_seed(5)
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.copy_(torch.rand(m.num_features, generator=gen) * 0.4 - 0.2)
+            m.running_var.copy_(torch.rand(m.num_features, generator=gen) + 0.5)
+    return model.eval()
+
+
+def make_checkpoint(path, name):
+    torch.manual_seed(0)
+    kwargs = {"backbone": "resnet18", "num_classes": 4}
+    if name != "deeplabv3plus_rgb":
+        kwargs["depth_channels"] = 1
+    model = randomised(models.create(name, **kwargs))
+    return save_checkpoint(
+        path,
+        model_name=name,
+        model_kwargs=kwargs,
+        state_dict=model.state_dict(),
+        normalization=NORM,
+    )
+
+
+@pytest.mark.parametrize("name", ["bifcnet", "stacking", "deeplabv3plus_rgb"])
+def test_export_onnxruntime_matches_pytorch_at_two_sizes(name, tmp_path):
+    seg = Segmenter.from_checkpoint(make_checkpoint(tmp_path / "m.pt", name), device="cpu")
+    path = export.export_onnx(seg, tmp_path / "m.onnx")
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    wanted = ["rgb", "depth"] if name != "deeplabv3plus_rgb" else ["rgb"]
+    assert [i.name for i in session.get_inputs()] == wanted  # unused depth is pruned
+    assert session.get_outputs()[0].shape == ["batch", 4, "height", "width"]
+    for i, (h, w) in enumerate([(64, 64), (75, 61)]):
+        rgb, depth = export.example_inputs(seg.module, h, w, seed=10 + i)
+        with torch.no_grad():
+            expected = seg.module(rgb, depth).numpy()
+        feeds = {"rgb": rgb.numpy(), "depth": depth.numpy()}
+        got = session.run(None, {k: feeds[k] for k in wanted})[0]
+        assert got.shape == (1, 4, h, w)
+        assert expected.std() > 1e-3  # logits that vary, so the comparison means something
+        np.testing.assert_allclose(got, expected, atol=1e-4, rtol=0)
+
+
+def test_export_graph_includes_the_normalisation(tmp_path):
+    # The ONNX graph takes camera units: feeding it raw 0..255 RGB and metres must give the
+    # logits of the model applied to normalised inputs.
+    seg = Segmenter.from_checkpoint(make_checkpoint(tmp_path / "m.pt", "bifcnet"), device="cpu")
+    path = export.export_onnx(seg, tmp_path / "m.onnx")
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    rgb, depth = export.example_inputs(seg.module, 48, 32, seed=3)
+    depth[0, 0, :4, :4] = float("nan")
+    mean = torch.tensor(NORM["rgb_mean"]).view(1, 3, 1, 1)
+    std = torch.tensor(NORM["rgb_std"]).view(1, 3, 1, 1)
+    clean = torch.nan_to_num(depth, nan=0.0)
+    with torch.no_grad():
+        expected = seg.module.model((rgb / 255.0 - mean) / std, (clean - 1.2) / 0.4).numpy()
+    got = session.run(None, {"rgb": rgb.numpy(), "depth": depth.numpy()})[0]
+    np.testing.assert_allclose(got, expected, atol=1e-4, rtol=0)
+
+
+def test_export_cli_subcommand_writes_and_checks(tmp_path, capsys):
+    ckpt = make_checkpoint(tmp_path / "m.pt", "stacking")
+    parser = argparse.ArgumentParser()
+    export.register(parser.add_subparsers(dest="command"))
+    out = tmp_path / "model.onnx"
+    args = parser.parse_args(["export", "--checkpoint", str(ckpt), "--onnx", str(out), "--check"])
+    assert args.func(args) == 0
+    text = capsys.readouterr().out
+    assert out.is_file() and "max |difference|" in text
+    onnx.checker.check_model(onnx.load(str(out)))
+
+
+def test_export_module_imports_without_torch():
+    # `graspsel --help` imports graspsel.export; it must not pull torch in.
+    code = (
+        "import sys, importlib.util as u\n"
+        "spec = u.spec_from_file_location('graspsel_export', sys.argv[1])\n"
+        "m = u.module_from_spec(spec); spec.loader.exec_module(m)\n"
+        "assert 'torch' not in sys.modules and 'onnx' not in sys.modules, 'heavy import'\n"
+    )
+    subprocess.run([sys.executable, "-c", code, export.__file__], check=True)
