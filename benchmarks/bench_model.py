@@ -1,0 +1,196 @@
+"""Forward latency of BiFCNet, stacking and RGB-only DeepLab V3+, printed as JSON.
+
+Default: this machine's CPU at 480x640, ResNet-18 and ResNet-50, all three variants.
+GPU frame rate of the paper's model:
+
+    python benchmarks/bench_model.py --device cuda --half --size 750 750 --backbone resnet101
+
+Models are timed in interleaved rounds (one forward of each model per round) so that load
+from other processes on the machine hits every model alike; the reported latency is the
+median over rounds. The FCF overhead is reported twice: as the difference of whole-model
+latencies (BiFCNet minus stacking, over BiFCNet), and from the fusion modules alone, run on
+the real stage feature shapes, which is far less noisy on a shared CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from typing import Any, Callable, Dict, List
+
+import torch
+from torch import nn
+
+from graspsel import models
+
+VARIANTS = ("deeplabv3plus_rgb", "stacking", "bifcnet")
+TARGET_OVERHEAD_PCT = 15.0
+
+
+def cpu_name() -> str:
+    """The CPU model from /proc/cpuinfo where there is one (platform.processor() is often "")."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def parse_args(argv: List[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
+    parser.add_argument("--half", action="store_true", help="float16 weights and inputs")
+    parser.add_argument("--size", type=int, nargs=2, default=[480, 640], metavar=("H", "W"))
+    parser.add_argument(
+        "--backbone",
+        nargs="+",
+        default=["resnet18", "resnet50"],
+        choices=list(models.BACKBONES),
+    )
+    parser.add_argument("--models", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--repeats", type=int, default=5, help="timed rounds")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed rounds first")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    return parser.parse_args(argv)
+
+
+def sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def timed(fn: Callable[[], Any], device: torch.device) -> float:
+    """Seconds one call of ``fn`` takes, with the GPU drained before and after."""
+    sync(device)
+    start = time.perf_counter()
+    fn()
+    sync(device)
+    return time.perf_counter() - start
+
+
+def interleaved(
+    calls: Dict[str, Callable[[], Any]], device: torch.device, repeats: int, warmup: int
+) -> Dict[str, List[float]]:
+    """Time every call once per round, ``repeats`` rounds after ``warmup`` rounds."""
+    times: Dict[str, List[float]] = {name: [] for name in calls}
+    for round_ in range(warmup + repeats):
+        for name, fn in calls.items():
+            t = timed(fn, device)
+            if round_ >= warmup:
+                times[name].append(t)
+    return times
+
+
+def stage_features(model: nn.Module, rgb: torch.Tensor, depth: torch.Tensor) -> List[Any]:
+    """The (R, D) pairs each fusion module of ``model`` receives in a forward pass."""
+    pairs: List[Any] = []
+    hooks = [
+        f.register_forward_hook(lambda m, args, out: pairs.append((args[0], args[1])))
+        for f in model.fusions
+    ]
+    try:
+        model(rgb, depth)
+    finally:
+        for h in hooks:
+            h.remove()
+    return pairs
+
+
+def bench_backbone(args: argparse.Namespace, backbone: str, device: torch.device) -> Dict:
+    dtype = torch.float16 if args.half else torch.float32
+    h, w = args.size
+    gen = torch.Generator().manual_seed(0)
+    rgb = torch.randn(1, 3, h, w, generator=gen).to(device, dtype)
+    depth = torch.randn(1, 1, h, w, generator=gen).to(device, dtype)
+    built: Dict[str, nn.Module] = {}
+    for name in args.models:
+        torch.manual_seed(0)
+        built[name] = models.create(name, backbone=backbone).to(device, dtype).eval()
+    params = {name: sum(p.numel() for p in m.parameters()) for name, m in built.items()}
+    with torch.inference_mode():
+        calls = {name: (lambda m=m: m(rgb, depth)) for name, m in built.items()}
+        times = interleaved(calls, device, args.repeats, args.warmup)
+        report: Dict[str, Any] = {"backbone": backbone, "models": {}}
+        for name in built:
+            median = statistics.median(times[name])
+            report["models"][name] = {
+                "params": params[name],
+                "latency_ms_median": round(1e3 * median, 2),
+                "latency_ms_all": [round(1e3 * t, 2) for t in times[name]],
+                "fps": round(1.0 / median, 2),
+            }
+        if "bifcnet" in built and "stacking" in built:
+            bif = statistics.median(times["bifcnet"])
+            stk = statistics.median(times["stacking"])
+            # The fusion modules alone, on the features they really see.
+            fcf_pairs = stage_features(built["bifcnet"], rgb, depth)
+            stk_pairs = stage_features(built["stacking"], rgb, depth)
+            fusion_calls = {
+                "fcf": lambda: [f(r, d) for f, (r, d) in zip(built["bifcnet"].fusions, fcf_pairs)],
+                "stacking": lambda: [
+                    f(r, d) for f, (r, d) in zip(built["stacking"].fusions, stk_pairs)
+                ],
+            }
+            fusion = interleaved(fusion_calls, device, max(args.repeats, 5), args.warmup)
+            fcf_t = statistics.median(fusion["fcf"])
+            stk_fuse_t = statistics.median(fusion["stacking"])
+            report["bifcnet_vs_stacking"] = {
+                "latency_ratio": round(bif / stk, 4),
+                "overhead_pct_of_forward_whole_model": round(100.0 * (bif - stk) / bif, 2),
+                "fusion_modules_ms": {
+                    "fcf": round(1e3 * fcf_t, 2),
+                    "stacking": round(1e3 * stk_fuse_t, 2),
+                },
+                "overhead_pct_of_forward_fusion_modules": round(
+                    100.0 * (fcf_t - stk_fuse_t) / bif, 2
+                ),
+            }
+    return report
+
+
+def main(argv: List[str] | None = None) -> int:
+    args = parse_args(argv)
+    device = torch.device(args.device)
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            print(json.dumps({"error": "CUDA requested but not available"}))
+            return 2
+        torch.backends.cudnn.benchmark = True
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    results = [bench_backbone(args, b, device) for b in args.backbone]
+    overheads = [
+        r["bifcnet_vs_stacking"]["overhead_pct_of_forward_fusion_modules"]
+        for r in results
+        if "bifcnet_vs_stacking" in r
+    ]
+    out = {
+        "benchmark": "bench_model",
+        "device": str(device),
+        "device_name": (
+            torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name()
+        ),
+        "cpu_threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "dtype": "float16" if args.half else "float32",
+        "size_hw": list(args.size),
+        "batch": 1,
+        "repeats": args.repeats,
+        "mode": "eval + torch.inference_mode",
+        "results": results,
+        "target_overhead_pct": TARGET_OVERHEAD_PCT,
+        "meets_overhead_target": bool(overheads) and max(overheads) <= TARGET_OVERHEAD_PCT,
+    }
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
