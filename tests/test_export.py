@@ -98,6 +98,24 @@ def test_export_cli_subcommand_writes_and_checks(tmp_path, capsys):
     onnx.checker.check_model(onnx.load(str(out)))
 
 
+def test_export_torch_export_program_matches_at_two_sizes(tmp_path):
+    seg = Segmenter.from_checkpoint(make_checkpoint(tmp_path / "m.pt", "bifcnet"), device="cpu")
+    path = export.export_program(seg, tmp_path / "m.pt2")
+    program = torch.export.load(str(path)).module()
+    for i, (h, w) in enumerate([(64, 64), (75, 61)]):
+        rgb, depth = export.example_inputs(seg.module, h, w, seed=20 + i)
+        with torch.no_grad():
+            torch.testing.assert_close(program(rgb, depth), seg.module(rgb, depth))
+
+
+def test_export_cli_needs_an_output(tmp_path):
+    parser = argparse.ArgumentParser()
+    export.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["export", "--checkpoint", str(tmp_path / "m.pt")])
+    with pytest.raises(ValueError, match="give --onnx, --pt2 or both"):
+        args.func(args)
+
+
 def test_export_module_imports_without_torch():
     # `graspsel --help` imports graspsel.export; it must not pull torch in.
     code = (

@@ -125,6 +125,37 @@ def _fix_class_dim(path: Path, num_classes: int) -> None:
     onnx.save(model, str(path))
 
 
+def export_program(segmenter: Any, path: PathLike, *, max_size: int = 4096) -> Path:
+    """Write ``segmenter``'s model, normalisation included, as a ``torch.export`` program.
+
+    Same inputs and output as :func:`export_onnx`; height and width are dynamic from 32 to
+    ``max_size`` (``torch.export`` proves the graph valid over that range, and a stride-16
+    feature map of a single pixel would be a different graph). Load it with
+    ``torch.export.load(path).module()``, for AOTInductor or ExecuTorch pipelines.
+
+    Args:
+        segmenter: a ``graspsel.Segmenter``.
+        path: the ``.pt2`` file to write.
+        max_size: the largest height and width the program accepts.
+    """
+    torch = require("torch")
+    module = segmenter.module.eval()
+    device = next(module.parameters()).device
+    rgb, depth = example_inputs(module, 64, 64)
+    height = torch.export.Dim("height", min=32, max=max_size)
+    width = torch.export.Dim("width", min=32, max=max_size)
+    dims = {2: height, 3: width}
+    with torch.no_grad():
+        program = torch.export.export(
+            module,
+            (rgb.to(device), depth.to(device)),
+            dynamic_shapes={"rgb": dims, "depth": dims},
+        )
+    path = Path(path)
+    torch.export.save(program, str(path))
+    return path
+
+
 def check_onnx(
     segmenter: Any,
     path: PathLike,
@@ -170,7 +201,10 @@ def register(subparsers: Any) -> None:
         "N, H and W are dynamic.",
     )
     parser.add_argument("--checkpoint", required=True, help="graspsel checkpoint (.pt)")
-    parser.add_argument("--onnx", required=True, help="ONNX file to write")
+    parser.add_argument("--onnx", help="ONNX file to write")
+    parser.add_argument(
+        "--pt2", help="also (or instead) write a torch.export program (.pt2) to this file"
+    )
     parser.add_argument("--opset", type=int, default=DEFAULT_OPSET, help="ONNX opset")
     parser.add_argument(
         "--check",
@@ -187,7 +221,13 @@ def run(args: argparse.Namespace) -> int:
     """Run ``graspsel export``."""
     from graspsel.segmenter import Segmenter
 
+    if not args.onnx and not args.pt2:
+        raise ValueError("give --onnx, --pt2 or both")
     segmenter = Segmenter.from_checkpoint(args.checkpoint, device="cpu")
+    if args.pt2:
+        print(f"wrote {export_program(segmenter, args.pt2)}")
+    if not args.onnx:
+        return 0
     path = export_onnx(segmenter, args.onnx, opset=args.opset)
     print(f"wrote {path}")
     if args.check:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from typing import Any, Dict, Mapping, Tuple, Union
+from typing import Any, Dict, Mapping, Tuple, Union, cast
 
 import numpy as np
 import torch
@@ -29,12 +29,17 @@ class NormalizedModel(nn.Module):
         normalization: a validated normalisation dict (see ``graspsel.checkpoint``).
     """
 
+    rgb_mean: Tensor
+    rgb_std: Tensor
+    depth_mean: Tensor
+    depth_std: Tensor
+
     def __init__(self, model: nn.Module, normalization: Mapping[str, Any]) -> None:
         super().__init__()
         self.model = model
         self.uses_depth = bool(getattr(model, "uses_depth", True))
         self.depth_channels = int(getattr(model, "depth_channels", 1)) if self.uses_depth else 0
-        self.num_classes = int(model.num_classes)
+        self.num_classes = int(cast(int, model.num_classes))
         norm = validate_normalization(normalization)
         if self.uses_depth and len(norm["depth_mean"]) != self.depth_channels:
             raise ValueError(
@@ -69,8 +74,8 @@ class NormalizedModel(nn.Module):
         return (-self.depth_mean / self.depth_std).view(1, -1, 1, 1)
 
     def forward(self, rgb: Tensor, depth: Tensor) -> Tensor:
-        rgb, depth = self.normalize(rgb, depth)
-        return self.model(rgb, depth)
+        rgb_n, depth_n = self.normalize(rgb, depth)
+        return self.model(rgb_n, depth_n)
 
 
 def _pick_device(device: Union[str, torch.device, None]) -> torch.device:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from collections import OrderedDict
-from typing import Callable, Dict, List, Mapping, Tuple, Union
+from typing import Callable, Dict, List, Mapping, Tuple, Union, cast
 
 import torch
 from torch import Tensor, nn
@@ -31,12 +31,13 @@ def _dilate_basic_stage(stage: nn.Sequential, dilation: int = 2) -> None:
     shortcut) but keeps dilation 1; every later block's 3x3 convolutions get the dilation. The
     weights keep their shapes, so ImageNet state dicts still load.
     """
-    first = stage[0]
+    blocks = [cast(resnet.BasicBlock, block) for block in stage]
+    first = blocks[0]
     first.conv1.stride = (1, 1)
     first.stride = 1
     if first.downsample is not None:
-        first.downsample[0].stride = (1, 1)
-    for block in list(stage)[1:]:
+        cast(nn.Conv2d, first.downsample[0]).stride = (1, 1)
+    for block in blocks[1:]:
         for conv in (block.conv1, block.conv2):
             conv.dilation = (dilation, dilation)
             conv.padding = (dilation, dilation)

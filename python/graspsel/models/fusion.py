@@ -84,6 +84,9 @@ class FractalProcess(nn.Module):
         eps: the smallest max - min divided by, so that flat maps do not divide by zero.
     """
 
+    box_filters: Tensor
+    slope_kernel: Tensor
+
     def __init__(self, channels: int = 3, *, value_range: float = 255.0, eps: float = 1e-6):
         super().__init__()
         self.channels = channels
