@@ -259,7 +259,7 @@ def sample_params(
         bend=float(rng.uniform(0.005, 0.08)),
         density=float(rng.uniform(0.12, 0.22)),
         hang_x=float(rng.uniform(-1.0, 1.0) * (gp.neck_width + 0.02)),
-        hang_width=float(rng.uniform(0.01, 0.09)),
+        hang_width=float(rng.uniform(0.06, 0.18)),
         tilt=float(rng.uniform(-0.25, 0.25)),
         yaw=float(rng.uniform(-0.35, 0.35)),
         hook=tuple(float(v) for v in hook),

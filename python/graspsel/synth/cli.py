@@ -1,0 +1,57 @@
+"""`graspsel synth`: write a synthetic hanging-garment RGB-D dataset."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "synth",
+        help="generate synthetic hanging-garment RGB-D scenes with exact labels",
+        description="Write rgb/, depth/ (uint16 mm), label/ PNGs, meta/<name>.json per scene "
+        "(camera, T_base_camera, generation parameters) and train.txt/test.txt. The same "
+        "seed gives the same bytes; an interrupted run resumes.",
+    )
+    p.add_argument("--out", required=True, help="dataset folder")
+    p.add_argument("--count", type=int, required=True, help="number of scenes")
+    p.add_argument("--seed", type=int, default=0, help="dataset seed")
+    p.add_argument(
+        "--size",
+        type=int,
+        nargs=2,
+        default=(750, 750),
+        metavar=("H", "W"),
+        help="image height and width (default 750 750, the paper's)",
+    )
+    p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    p.add_argument(
+        "--drape-steps", type=int, default=90, help="cloth-simulation steps of 1/60 s per scene"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from graspsel.synth.dataset import write_dataset
+
+    if args.count < 0:
+        raise ValueError(f"--count must be non-negative, got {args.count}")
+    if min(args.size) < 16:
+        raise ValueError(f"--size must be at least 16 16, got {args.size[0]} {args.size[1]}")
+    split = write_dataset(
+        args.out,
+        args.count,
+        args.seed,
+        size=tuple(args.size),
+        workers=args.workers,
+        drape_steps=args.drape_steps,
+        progress=not args.no_progress,
+    )
+    print(
+        f"graspsel synth: {args.count} scene(s) in {args.out} "
+        f"({len(split['train'])} train, {len(split['test'])} test)",
+        file=sys.stderr,
+    )
+    return 0

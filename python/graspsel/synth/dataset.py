@@ -1,0 +1,209 @@
+"""Writing and reading synthetic datasets on disk: PNGs, one JSON per scene, train/test lists;
+deterministic, resumable, atomic, optionally in several processes."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graspsel._optional import require
+from graspsel.synth.scene import GENERATOR_VERSION, Scene, generate_scene
+
+# The paper's split: 150 training and 200 test frames out of 350.
+TRAIN_FRACTION = 150 / 350
+
+
+def scene_seed(seed: int, index: int) -> int:
+    """The seed of scene ``index`` of a dataset made with ``seed`` (independent streams)."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1, np.uint32)[0])
+
+
+def scene_name(index: int) -> str:
+    return f"{index:06d}"
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _png(image: np.ndarray) -> bytes:
+    cv2 = require("cv2")
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def scene_metadata(scene: Scene, name: str, index: int, dataset_seed: int) -> dict[str, Any]:
+    """What the JSON next to a scene's images holds."""
+    fx, fy, cx, cy = scene.intrinsics
+    h, w = scene.label.shape
+    return {
+        "name": name,
+        "index": index,
+        "dataset_seed": int(dataset_seed),
+        "generator_version": GENERATOR_VERSION,
+        "camera": {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "width": w, "height": h},
+        "T_base_camera": np.asarray(scene.T_base_camera).tolist(),
+        "depth_scale": 0.001,
+        "params": scene.params.to_dict(),
+    }
+
+
+def write_scene(out: Path, name: str, scene: Scene, meta: dict[str, Any]) -> None:
+    """Write one scene's files; the JSON goes last, so its presence marks a complete scene."""
+    for sub in ("rgb", "depth", "label", "meta"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    _atomic_bytes(out / "rgb" / f"{name}.png", _png(scene.rgb[..., ::-1]))  # cv2 writes BGR
+    _atomic_bytes(out / "depth" / f"{name}.png", _png(scene.depth))
+    _atomic_bytes(out / "label" / f"{name}.png", _png(scene.label))
+    text = json.dumps(meta, indent=2, sort_keys=True) + "\n"
+    _atomic_bytes(out / "meta" / f"{name}.json", text.encode())
+
+
+def _job(args: tuple[str, int, int, tuple[int, int], int]) -> str:
+    out, index, seed, size, steps = args
+    name = scene_name(index)
+    scene = generate_scene(scene_seed(seed, index), size=size, drape_steps=steps)
+    write_scene(Path(out), name, scene, scene_metadata(scene, name, index, seed))
+    return name
+
+
+def write_dataset(
+    out: str | Path,
+    count: int,
+    seed: int,
+    *,
+    size: tuple[int, int] = (750, 750),
+    workers: int = 1,
+    drape_steps: int = 90,
+    train_fraction: float = TRAIN_FRACTION,
+    progress: bool = True,
+) -> dict[str, list[str]]:
+    """Generate ``count`` scenes into ``out``; scenes already complete are kept (resume).
+
+    Args:
+        out: the dataset folder.
+        count: number of scenes.
+        seed: dataset seed; scene i uses :func:`scene_seed` (seed, i), so the bytes do not
+            depend on ``workers`` or on interruptions.
+        size: image (height, width).
+        workers: processes generating scenes.
+        drape_steps: cloth-simulation steps per scene.
+        train_fraction: share of the scenes listed in train.txt (the first ones).
+        progress: show a tqdm progress bar.
+
+    Returns:
+        the train and test scene names.
+    """
+    if count < 0:
+        raise ValueError(f"count must be non-negative, got {count}")
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    if not 0.0 <= train_fraction <= 1.0:
+        raise ValueError(f"train_fraction must be in [0, 1], got {train_fraction}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    todo = [
+        (str(out), i, int(seed), (int(size[0]), int(size[1])), int(drape_steps))
+        for i in range(count)
+        if not _complete(out, scene_name(i), seed, size)
+    ]
+    tqdm = require("tqdm").tqdm
+    bar = tqdm(
+        total=count,
+        initial=count - len(todo),
+        desc="graspsel synth",
+        unit="scene",
+        disable=not progress,
+    )
+    try:
+        if workers == 1:
+            for job in todo:
+                _job(job)
+                bar.update(1)
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                for _ in pool.map(_job, todo):
+                    bar.update(1)
+    finally:
+        bar.close()
+    names = [scene_name(i) for i in range(count)]
+    n_train = round(count * train_fraction)
+    split = {"train": names[:n_train], "test": names[n_train:]}
+    for key, items in split.items():
+        _atomic_bytes(out / f"{key}.txt", "".join(f"{n}\n" for n in items).encode())
+    return split
+
+
+def _complete(out: Path, name: str, seed: int, size: tuple[int, int]) -> bool:
+    """A scene counts as done when its JSON exists and was made with the same settings."""
+    meta = out / "meta" / f"{name}.json"
+    if not meta.exists():
+        return False
+    try:
+        data = json.loads(meta.read_text())
+    except json.JSONDecodeError:
+        return False
+    return (
+        data.get("dataset_seed") == int(seed)
+        and data.get("generator_version") == GENERATOR_VERSION
+        and list(data.get("params", {}).get("size", [])) == [int(size[0]), int(size[1])]
+        and all((out / sub / f"{name}.png").exists() for sub in ("rgb", "depth", "label"))
+    )
+
+
+def scene_names(data: str | Path, split: str | None = None) -> list[str]:
+    """Scene names of a dataset: those of ``split`` ("train" or "test"), or all with a JSON."""
+    data = Path(data)
+    if split is not None:
+        path = data / f"{split}.txt"
+        if not path.exists():
+            raise FileNotFoundError(f"data: no {path}")
+        return [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    return sorted(p.stem for p in (data / "meta").glob("*.json"))
+
+
+def load_scene(data: str | Path, name: str) -> Scene:
+    """Rebuild a dataset scene, simulated state included, from its JSON parameters.
+
+    The images are regenerated from the stored parameters (the simulation state is not stored);
+    they are checked against the PNGs on disk so that a dataset made by another generator
+    version is not silently scored against different cloth.
+    """
+    data = Path(data)
+    path = data / "meta" / f"{name}.json"
+    if not path.exists():
+        raise FileNotFoundError(f"data: no scene {name} ({path})")
+    meta = json.loads(path.read_text())
+    if meta.get("generator_version") != GENERATOR_VERSION:
+        raise ValueError(
+            f"data: scene {name} was made by generator version {meta.get('generator_version')},"
+            f" this is version {GENERATOR_VERSION}"
+        )
+    p = meta["params"]
+    scene = generate_scene(int(p["seed"]), size=tuple(p["size"]), drape_steps=int(p["drape_steps"]))
+    cv2 = require("cv2")
+    label = cv2.imread(str(data / "label" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
+    if label is None or not np.array_equal(label, scene.label):
+        raise ValueError(f"data: scene {name} does not regenerate identically on this machine")
+    return scene
+
+
+def iter_scenes(data: str | Path, names: list[str]) -> Iterator[tuple[str, Scene]]:
+    for name in names:
+        yield name, load_scene(data, name)
