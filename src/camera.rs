@@ -22,7 +22,10 @@ impl Camera {
         }
         for (name, v) in [("fx", fx), ("fy", fy)] {
             if v <= 0.0 {
-                return Err(Error::invalid(name, format!("focal length must be > 0, got {v}")));
+                return Err(Error::invalid(
+                    name,
+                    format!("focal length must be > 0, got {v}"),
+                ));
             }
         }
         Ok(Camera { fx, fy, cx, cy })
@@ -47,8 +50,14 @@ mod tests {
     fn rejects_bad_intrinsics_naming_the_argument() {
         assert_eq!(Camera::new(0.0, 1.0, 0.0, 0.0).unwrap_err().arg(), "fx");
         assert_eq!(Camera::new(1.0, -2.0, 0.0, 0.0).unwrap_err().arg(), "fy");
-        assert_eq!(Camera::new(1.0, 1.0, f64::NAN, 0.0).unwrap_err().arg(), "cx");
-        assert_eq!(Camera::new(1.0, 1.0, 0.0, f64::INFINITY).unwrap_err().arg(), "cy");
+        assert_eq!(
+            Camera::new(1.0, 1.0, f64::NAN, 0.0).unwrap_err().arg(),
+            "cx"
+        );
+        assert_eq!(
+            Camera::new(1.0, 1.0, 0.0, f64::INFINITY).unwrap_err().arg(),
+            "cy"
+        );
     }
 
     #[test]

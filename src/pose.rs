@@ -98,7 +98,8 @@ impl GraspPose {
 
     /// The rotation as a quaternion (x, y, z, w), with w ≥ 0 so that it is unique.
     pub fn quaternion(&self) -> [f64; 4] {
-        let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(self.rotation));
+        let q =
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(self.rotation));
         let s = if q.w < 0.0 { -1.0 } else { 1.0 };
         [s * q.i, s * q.j, s * q.k, s * q.w]
     }
@@ -168,7 +169,12 @@ mod tests {
         let mut nan = Matrix4::identity();
         nan[(1, 3)] = f64::NAN;
         for m in [scaled, sheared, reflected, projective, nan] {
-            assert_eq!(RigidTransform::from_matrix(&m, "T_base_camera").unwrap_err().arg(), "T_base_camera");
+            assert_eq!(
+                RigidTransform::from_matrix(&m, "T_base_camera")
+                    .unwrap_err()
+                    .arg(),
+                "T_base_camera"
+            );
         }
     }
 
@@ -176,7 +182,15 @@ mod tests {
     fn collar_edge_pointing_up_in_the_image_gives_a_grasp_from_below_upwards() {
         // Outward direction "up" in the image (−v) is +z in the base frame by default.
         let cam = Camera::new(500.0, 500.0, 320.0, 240.0).unwrap();
-        let p = grasp_pose(&cam, &RigidTransform::default_base_camera(), 320.0, 240.0, 0.8, 0.0, -1.0);
+        let p = grasp_pose(
+            &cam,
+            &RigidTransform::default_base_camera(),
+            320.0,
+            240.0,
+            0.8,
+            0.0,
+            -1.0,
+        );
         let c = std::f64::consts::FRAC_1_SQRT_2;
         assert!((p.approach - Vector3::new(c, 0.0, c)).norm() < 1e-12);
         assert!((p.point_base - Vector3::new(0.8, 0.0, 0.0)).norm() < 1e-12);

@@ -207,14 +207,15 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
         }
     }
     for (side, choice) in [Side::Left, Side::Right].into_iter().zip(best) {
-        let Some((_, fv, i, z)) = choice else { continue };
+        let Some((_, fv, i, z)) = choice else {
+            continue;
+        };
         let (r, c) = (i / collar.width, i % collar.width);
         let (u, v) = (collar.col0 + c, collar.row0 + r);
         let (k_cos, k_sin) = offsets[i]
             .expect("a candidate is an outer pixel, which has an offset")
             .unit();
-        let pose = camera
-            .map(|(cam, t)| grasp_pose(cam, t, u as f64, v as f64, z, k_cos, k_sin));
+        let pose = camera.map(|(cam, t)| grasp_pose(cam, t, u as f64, v as f64, z, k_cos, k_sin));
         selection.grasps.push(PixelGrasp {
             side,
             u,

@@ -60,7 +60,10 @@ mod graspsel_core_oracle {
                 out[[r, c]] = if circular {
                     (1.0 - mc.hypot(ms)).max(0.0)
                 } else {
-                    dirs.iter().map(|d| (d.0 * d.1 - ms * mc).powi(2)).sum::<f64>() / m
+                    dirs.iter()
+                        .map(|d| (d.0 * d.1 - ms * mc).powi(2))
+                        .sum::<f64>()
+                        / m
                 };
             }
         }
@@ -189,7 +192,7 @@ proptest! {
 
     #[test]
     fn poses_are_rigid_and_at_45_degrees_to_base_x(
-        u in 0.0f64..640.0, v in 0.0f64..480.0, z in 0.3f64..4.0, theta in 0.0f64..6.283,
+        u in 0.0f64..640.0, v in 0.0f64..480.0, z in 0.3f64..4.0, theta in 0.0f64..std::f64::consts::TAU,
         roll in -3.1f64..3.1, pitch in -1.5f64..1.5, yaw in -3.1f64..3.1,
         tx in -1.0f64..1.0, ty in -1.0f64..1.0, tz in -1.0f64..1.0,
     ) {
@@ -260,8 +263,13 @@ fn missing_depth_is_counted_and_never_chosen() {
 #[test]
 fn empty_and_degenerate_masks_give_no_grasps() {
     let params = SelectParams::new(3, None, Flatness::Paper, 0.001).unwrap();
-    for mask in [Array2::<u8>::zeros((1, 1)), Array2::from_elem((5, 5), 1), Array2::from_elem((5, 5), 2),
-                 Array2::zeros((0, 0)), Array2::zeros((0, 7))] {
+    for mask in [
+        Array2::<u8>::zeros((1, 1)),
+        Array2::from_elem((5, 5), 1),
+        Array2::from_elem((5, 5), 2),
+        Array2::zeros((0, 0)),
+        Array2::zeros((0, 7)),
+    ] {
         let depth = Array2::<f32>::from_elem(mask.dim(), f32::NAN);
         let sel = select(mask.view(), 1, 2, depth.view(), &params, None).unwrap();
         assert!(sel.grasps.is_empty());
@@ -271,9 +279,21 @@ fn empty_and_degenerate_masks_give_no_grasps() {
 #[test]
 fn shape_mismatch_names_depth() {
     let params = SelectParams::new(3, None, Flatness::Paper, 0.001).unwrap();
-    let err = select(Array2::<u8>::zeros((4, 4)).view(), 1, 2, Array2::<u16>::zeros((4, 5)).view(), &params, None)
-        .unwrap_err();
+    let err = select(
+        Array2::<u8>::zeros((4, 4)).view(),
+        1,
+        2,
+        Array2::<u16>::zeros((4, 5)).view(),
+        &params,
+        None,
+    )
+    .unwrap_err();
     assert_eq!(err.arg(), "depth");
-    assert_eq!(SelectParams::new(3, None, Flatness::Paper, f64::NAN).unwrap_err().arg(), "depth_scale");
+    assert_eq!(
+        SelectParams::new(3, None, Flatness::Paper, f64::NAN)
+            .unwrap_err()
+            .arg(),
+        "depth_scale"
+    );
     assert_eq!(Flatness::parse("flat").unwrap_err().arg(), "flatness");
 }

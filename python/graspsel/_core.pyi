@@ -1,9 +1,22 @@
 """Type stubs and user documentation of graspsel's Rust core (``graspsel._core``)."""
 
-from typing import Any, Literal, Optional, Sequence, Union
+from typing import Any, Literal, Optional, Sequence, Union, final
 
 import numpy as np
 import numpy.typing as npt
+
+__all__ = [
+    "FLATNESS_RESOLUTION",
+    "Camera",
+    "Grasp",
+    "InputError",
+    "Selection",
+    "__version__",
+    "default_T_base_camera",
+    "flatness_map",
+    "select",
+    "select_report",
+]
 
 __version__: str
 
@@ -14,6 +27,7 @@ FLATNESS_RESOLUTION: float
 class InputError(ValueError):
     """An argument has a wrong value or shape; the message starts with the argument's name."""
 
+@final
 class Camera:
     """Pinhole intrinsics in pixels; optical frame x right, y down, z forward.
 
@@ -24,7 +38,7 @@ class Camera:
         cy: principal point row.
     """
 
-    def __init__(self, fx: float, fy: float, cx: float, cy: float) -> None: ...
+    def __new__(cls, fx: float, fy: float, cx: float, cy: float) -> Camera: ...
     @staticmethod
     def from_matrix(K: npt.ArrayLike) -> Camera:
         """From a 3x3 matrix ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``."""
@@ -40,8 +54,9 @@ class Camera:
         """The 3x3 intrinsic matrix K."""
     def to_dict(self) -> dict[str, float]: ...
     def __getnewargs__(self) -> tuple[float, float, float, float]: ...
-    def __eq__(self, other: object) -> bool: ...
+    def __eq__(self, other: object, /) -> bool: ...
 
+@final
 class Grasp:
     """One grasp, chosen on one image side of the collar. Immutable.
 
@@ -81,6 +96,7 @@ class Grasp:
     def to_dict(self) -> dict[str, Any]:
         """Plain Python values, ready for ``json.dump``."""
 
+@final
 class Selection:
     """``select_report``'s result: the grasps and what led to them."""
 

@@ -27,7 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Grasp a hanging garment by its collar from RGB-D segmentation.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, module in _COMMANDS.items():
+    for module in _COMMANDS.values():
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as exc:

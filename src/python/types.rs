@@ -1,7 +1,10 @@
 //! The Python-facing classes (`Camera`, `Grasp`, `Selection`) and functions of `_core`.
 
 use nalgebra::{Matrix3, Matrix4, Vector3};
-use numpy::{Element, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods, ToPyArray};
+use numpy::{
+    Element, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods, ToPyArray,
+};
+use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
@@ -24,11 +27,14 @@ fn float_matrix<'py>(
     shape: [usize; 2],
 ) -> PyResult<Vec<f64>> {
     let np = obj.py().import("numpy")?;
-    let array = np
-        .call_method1("asarray", (obj, "float64"))
-        .map_err(|e| InputError::new_err(format!("{arg}: cannot be read as a float array ({e})")))?;
+    let array = np.call_method1("asarray", (obj, "float64")).map_err(|e| {
+        InputError::new_err(format!("{arg}: cannot be read as a float array ({e})"))
+    })?;
     let array = array.cast_into::<PyArray2<f64>>().map_err(|_| {
-        InputError::new_err(format!("{arg}: expected a {}x{} matrix", shape[0], shape[1]))
+        InputError::new_err(format!(
+            "{arg}: expected a {}x{} matrix",
+            shape[0], shape[1]
+        ))
     })?;
     let view = array.readonly();
     let view = view.as_array();
@@ -117,7 +123,10 @@ impl PyCamera {
 
     fn __repr__(&self) -> String {
         let c = &self.inner;
-        format!("Camera(fx={:?}, fy={:?}, cx={:?}, cy={:?})", c.fx, c.fy, c.cx, c.cy)
+        format!(
+            "Camera(fx={:?}, fy={:?}, cx={:?}, cy={:?})",
+            c.fx, c.fy, c.cx, c.cy
+        )
     }
 }
 
@@ -209,7 +218,9 @@ impl PyGrasp {
             d.set_item("point_base", vec3(&p.point_base))?;
             d.set_item("approach", vec3(&p.approach))?;
             let m = p.matrix();
-            let rows: Vec<Vec<f64>> = (0..4).map(|r| (0..4).map(|c| m[(r, c)]).collect()).collect();
+            let rows: Vec<Vec<f64>> = (0..4)
+                .map(|r| (0..4).map(|c| m[(r, c)]).collect())
+                .collect();
             d.set_item("pose", rows)?;
             d.set_item("quaternion", self.quaternion())?;
         }
@@ -257,7 +268,11 @@ fn stats_dict<'py>(py: Python<'py>, s: &SideStats) -> PyResult<Bound<'py, PyDict
 impl PySelection {
     #[getter]
     fn grasps(&self) -> Vec<PyGrasp> {
-        self.inner.grasps.iter().map(|&inner| PyGrasp { inner }).collect()
+        self.inner
+            .grasps
+            .iter()
+            .map(|&inner| PyGrasp { inner })
+            .collect()
     }
     /// Mean (u, v) of the collar's pixels; None when the mask has none.
     #[getter]
@@ -300,7 +315,10 @@ impl PySelection {
     fn __repr__(&self) -> String {
         let s = &self.inner;
         let side = |t: &SideStats| {
-            format!("{{'candidates': {}, 'skipped_no_depth': {}}}", t.candidates, t.skipped_no_depth)
+            format!(
+                "{{'candidates': {}, 'skipped_no_depth': {}}}",
+                t.candidates, t.skipped_no_depth
+            )
         };
         format!(
             "Selection({} grasp(s), n_outer={}, n_inner={}, left={}, right={})",
@@ -324,8 +342,55 @@ struct Options {
     camera: Option<(Camera, RigidTransform)>,
 }
 
+fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type()
+        .name()
+        .map_or_else(|_| "?".to_owned(), |n| n.to_string())
+}
+
+/// pyo3's own extraction errors do not say which argument failed (it only adds a note), so
+/// scalar arguments are taken as objects and read here, with messages that name them.
+fn int_arg(obj: Option<&Bound<'_, PyAny>>, arg: &'static str, default: i64) -> PyResult<i64> {
+    let Some(obj) = obj else { return Ok(default) };
+    obj.extract::<i64>().map_err(|e| {
+        if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(obj.py()) {
+            InputError::new_err(format!("{arg}: {obj} is out of range"))
+        } else {
+            PyTypeError::new_err(format!(
+                "{arg}: expected an integer, got {}",
+                type_name(obj)
+            ))
+        }
+    })
+}
+
+fn opt_int_arg(obj: Option<&Bound<'_, PyAny>>, arg: &'static str) -> PyResult<Option<i64>> {
+    match obj {
+        Some(o) if !o.is_none() => int_arg(Some(o), arg, 0).map(Some),
+        _ => Ok(None),
+    }
+}
+
+fn opt_float_arg(obj: Option<&Bound<'_, PyAny>>, arg: &'static str) -> PyResult<Option<f64>> {
+    match obj {
+        Some(o) if !o.is_none() => o.extract::<f64>().map(Some).map_err(|_| {
+            PyTypeError::new_err(format!("{arg}: expected a number, got {}", type_name(o)))
+        }),
+        _ => Ok(None),
+    }
+}
+
+fn str_arg(obj: Option<&Bound<'_, PyAny>>, arg: &'static str, default: &str) -> PyResult<String> {
+    let Some(obj) = obj else {
+        return Ok(default.to_owned());
+    };
+    obj.extract::<String>()
+        .map_err(|_| PyTypeError::new_err(format!("{arg}: expected a str, got {}", type_name(obj))))
+}
+
 fn non_negative(v: i64, arg: &'static str) -> PyResult<usize> {
-    usize::try_from(v).map_err(|_| input_error(Error::invalid(arg, format!("must be >= 0, got {v}"))))
+    usize::try_from(v)
+        .map_err(|_| input_error(Error::invalid(arg, format!("must be >= 0, got {v}"))))
 }
 
 fn label<M: TryFrom<i64>>(v: i64, arg: &'static str, mask: &Checked<'_>) -> PyResult<M> {
@@ -395,22 +460,54 @@ fn select_typed<M: MaskElement, D: DepthSample + Element>(
     let camera = opts.camera;
     mask.py()
         .detach(move || {
-            core::select(m, outer, inner, d, &params, camera.as_ref().map(|(c, t)| (c, t)))
+            core::select(
+                m,
+                outer,
+                inner,
+                d,
+                &params,
+                camera.as_ref().map(|(c, t)| (c, t)),
+            )
         })
         .map_err(input_error)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn options(
-    camera: Option<PyRef<'_, PyCamera>>,
-    t_base_camera: Option<&Bound<'_, PyAny>>,
-    depth_scale: Option<f64>,
-    outer_label: i64,
-    inner_label: i64,
-    radius: i64,
-    min_neighbours: Option<i64>,
-    flatness: &str,
-) -> PyResult<Options> {
+/// The keyword arguments shared by `select`, `select_report` and `flatness_map`, unread.
+struct RawOptions<'a, 'py> {
+    camera: Option<&'a Bound<'py, PyAny>>,
+    t_base_camera: Option<&'a Bound<'py, PyAny>>,
+    depth_scale: Option<&'a Bound<'py, PyAny>>,
+    outer_label: Option<&'a Bound<'py, PyAny>>,
+    inner_label: Option<&'a Bound<'py, PyAny>>,
+    radius: Option<&'a Bound<'py, PyAny>>,
+    min_neighbours: Option<&'a Bound<'py, PyAny>>,
+    flatness: Option<&'a Bound<'py, PyAny>>,
+}
+
+fn options(raw: RawOptions<'_, '_>) -> PyResult<Options> {
+    let RawOptions {
+        camera,
+        t_base_camera,
+        ..
+    } = raw;
+    let camera = camera.filter(|c| !c.is_none());
+    let t_base_camera = t_base_camera.filter(|t| !t.is_none());
+    let outer_label = int_arg(raw.outer_label, "outer_label", 1)?;
+    let inner_label = int_arg(raw.inner_label, "inner_label", 2)?;
+    let radius = int_arg(raw.radius, "radius", 3)?;
+    let min_neighbours = opt_int_arg(raw.min_neighbours, "min_neighbours")?;
+    let depth_scale = opt_float_arg(raw.depth_scale, "depth_scale")?;
+    let flatness = str_arg(raw.flatness, "flatness", "paper")?;
+    let camera = camera
+        .map(|c| {
+            c.cast::<PyCamera>().map(|c| c.get().inner).map_err(|_| {
+                PyTypeError::new_err(format!(
+                    "camera: expected a graspsel.Camera, got {}",
+                    type_name(c)
+                ))
+            })
+        })
+        .transpose()?;
     if outer_label == inner_label {
         return Err(InputError::new_err(format!(
             "inner_label: must differ from outer_label, both are {outer_label}"
@@ -436,9 +533,9 @@ fn options(
         min_neighbours: min_neighbours
             .map(|v| non_negative(v, "min_neighbours"))
             .transpose()?,
-        flatness: Flatness::parse(flatness).map_err(input_error)?,
+        flatness: Flatness::parse(&flatness).map_err(input_error)?,
         depth_scale,
-        camera: camera.map(|c| (c.inner, transform)),
+        camera: camera.map(|c| (c, transform)),
     })
 }
 
@@ -462,48 +559,74 @@ fn run_select(
 /// Chooses at most one grasp per side of the collar, left first (SPEC §2-3).
 #[pyfunction]
 #[pyo3(signature = (mask, depth, *, camera=None, T_base_camera=None, depth_scale=None,
-                    outer_label=1, inner_label=2, radius=3, min_neighbours=None, flatness="paper"))]
+                    outer_label=None, inner_label=None, radius=None, min_neighbours=None,
+                    flatness=None),
+       text_signature = "(mask, depth, *, camera=None, T_base_camera=None, depth_scale=None, \
+                         outer_label=1, inner_label=2, radius=3, min_neighbours=None, \
+                         flatness='paper')")]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 pub fn select(
     mask: &Bound<'_, PyAny>,
     depth: &Bound<'_, PyAny>,
-    camera: Option<PyRef<'_, PyCamera>>,
+    camera: Option<&Bound<'_, PyAny>>,
     T_base_camera: Option<&Bound<'_, PyAny>>,
-    depth_scale: Option<f64>,
-    outer_label: i64,
-    inner_label: i64,
-    radius: i64,
-    min_neighbours: Option<i64>,
-    flatness: &str,
+    depth_scale: Option<&Bound<'_, PyAny>>,
+    outer_label: Option<&Bound<'_, PyAny>>,
+    inner_label: Option<&Bound<'_, PyAny>>,
+    radius: Option<&Bound<'_, PyAny>>,
+    min_neighbours: Option<&Bound<'_, PyAny>>,
+    flatness: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<Vec<PyGrasp>> {
-    let opts = options(
-        camera, T_base_camera, depth_scale, outer_label, inner_label, radius, min_neighbours, flatness,
-    )?;
+    let opts = options(RawOptions {
+        camera,
+        t_base_camera: T_base_camera,
+        depth_scale,
+        outer_label,
+        inner_label,
+        radius,
+        min_neighbours,
+        flatness,
+    })?;
     let sel = run_select(mask, depth, &opts)?;
-    Ok(sel.grasps.into_iter().map(|inner| PyGrasp { inner }).collect())
+    Ok(sel
+        .grasps
+        .into_iter()
+        .map(|inner| PyGrasp { inner })
+        .collect())
 }
 
 /// Like `select`, returning a `Selection` with the grasps, the collar's centre and per-side
 /// candidate counts (how many candidates lacked depth).
 #[pyfunction]
 #[pyo3(signature = (mask, depth, *, camera=None, T_base_camera=None, depth_scale=None,
-                    outer_label=1, inner_label=2, radius=3, min_neighbours=None, flatness="paper"))]
+                    outer_label=None, inner_label=None, radius=None, min_neighbours=None,
+                    flatness=None),
+       text_signature = "(mask, depth, *, camera=None, T_base_camera=None, depth_scale=None, \
+                         outer_label=1, inner_label=2, radius=3, min_neighbours=None, \
+                         flatness='paper')")]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 pub fn select_report(
     mask: &Bound<'_, PyAny>,
     depth: &Bound<'_, PyAny>,
-    camera: Option<PyRef<'_, PyCamera>>,
+    camera: Option<&Bound<'_, PyAny>>,
     T_base_camera: Option<&Bound<'_, PyAny>>,
-    depth_scale: Option<f64>,
-    outer_label: i64,
-    inner_label: i64,
-    radius: i64,
-    min_neighbours: Option<i64>,
-    flatness: &str,
+    depth_scale: Option<&Bound<'_, PyAny>>,
+    outer_label: Option<&Bound<'_, PyAny>>,
+    inner_label: Option<&Bound<'_, PyAny>>,
+    radius: Option<&Bound<'_, PyAny>>,
+    min_neighbours: Option<&Bound<'_, PyAny>>,
+    flatness: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PySelection> {
-    let opts = options(
-        camera, T_base_camera, depth_scale, outer_label, inner_label, radius, min_neighbours, flatness,
-    )?;
+    let opts = options(RawOptions {
+        camera,
+        t_base_camera: T_base_camera,
+        depth_scale,
+        outer_label,
+        inner_label,
+        radius,
+        min_neighbours,
+        flatness,
+    })?;
     Ok(PySelection {
         inner: run_select(mask, depth, &opts)?,
     })
@@ -526,19 +649,28 @@ fn flatness_typed<'py, M: MaskElement>(
 
 /// F at every candidate outer pixel, NaN elsewhere: a float64 (H, W) array.
 #[pyfunction]
-#[pyo3(signature = (mask, *, outer_label=1, inner_label=2, radius=3, min_neighbours=None,
-                    flatness="paper"))]
+#[pyo3(signature = (mask, *, outer_label=None, inner_label=None, radius=None,
+                    min_neighbours=None, flatness=None),
+       text_signature = "(mask, *, outer_label=1, inner_label=2, radius=3, min_neighbours=None, \
+                         flatness='paper')")]
 pub fn flatness_map<'py>(
     mask: &Bound<'py, PyAny>,
-    outer_label: i64,
-    inner_label: i64,
-    radius: i64,
-    min_neighbours: Option<i64>,
-    flatness: &str,
+    outer_label: Option<&Bound<'py, PyAny>>,
+    inner_label: Option<&Bound<'py, PyAny>>,
+    radius: Option<&Bound<'py, PyAny>>,
+    min_neighbours: Option<&Bound<'py, PyAny>>,
+    flatness: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let opts = options(
-        None, None, None, outer_label, inner_label, radius, min_neighbours, flatness,
-    )?;
+    let opts = options(RawOptions {
+        camera: None,
+        t_base_camera: None,
+        depth_scale: None,
+        outer_label,
+        inner_label,
+        radius,
+        min_neighbours,
+        flatness,
+    })?;
     let mask = check_2d(mask, "mask")?;
     with_mask_type!(mask, flatness_typed(&mask, &opts))
 }
@@ -546,5 +678,7 @@ pub fn flatness_map<'py>(
 /// The default T_base_camera of SPEC §1: the camera looks along base +x.
 #[pyfunction(name = "default_T_base_camera")]
 pub fn default_t_base_camera(py: Python<'_>) -> Bound<'_, PyArray2<f64>> {
-    RigidTransform::default_base_camera().to_matrix().pipe_array(py)
+    RigidTransform::default_base_camera()
+        .to_matrix()
+        .pipe_array(py)
 }

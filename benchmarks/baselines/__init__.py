@@ -1,0 +1,1 @@
+"""Independent implementations of graspsel's methods, for cross-checks and benchmarks."""

@@ -1,0 +1,24 @@
+"""Shared pytest fixtures: paths to the real sample frames and the repository root."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+REAL = SHARED / "data" / "real"
+
+# The benchmarks' independent baselines double as test oracles.
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+@pytest.fixture
+def real_data() -> Path:
+    """../shared/data/real, or a skip saying why it is missing."""
+    if not REAL.is_dir():
+        pytest.skip(f"real sample frames not found at {REAL} (the ../shared folder is absent)")
+    return REAL
