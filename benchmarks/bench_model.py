@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -29,6 +30,7 @@ from graspsel import models
 
 VARIANTS = ("deeplabv3plus_rgb", "stacking", "bifcnet")
 TARGET_OVERHEAD_PCT = 15.0
+TARGET_GPU_FPS = 30.0  # BiFCNet-ResNet-101, 750x750, float16 (issue 4)
 
 
 def cpu_name() -> str:
@@ -58,6 +60,11 @@ def parse_args(argv: List[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=5, help="timed rounds")
     parser.add_argument("--warmup", type=int, default=1, help="untimed rounds first")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    parser.add_argument(
+        "--channels-last",
+        action="store_true",
+        help="NHWC memory format (faster convolutions on tensor-core GPUs)",
+    )
     return parser.parse_args(argv)
 
 
@@ -107,12 +114,14 @@ def bench_backbone(args: argparse.Namespace, backbone: str, device: torch.device
     dtype = torch.float16 if args.half else torch.float32
     h, w = args.size
     gen = torch.Generator().manual_seed(0)
-    rgb = torch.randn(1, 3, h, w, generator=gen).to(device, dtype)
-    depth = torch.randn(1, 1, h, w, generator=gen).to(device, dtype)
+    fmt = torch.channels_last if args.channels_last else torch.contiguous_format
+    rgb = torch.randn(1, 3, h, w, generator=gen).to(device, dtype, memory_format=fmt)
+    depth = torch.randn(1, 1, h, w, generator=gen).to(device, dtype, memory_format=fmt)
     built: Dict[str, nn.Module] = {}
     for name in args.models:
         torch.manual_seed(0)
-        built[name] = models.create(name, backbone=backbone).to(device, dtype).eval()
+        model = models.create(name, backbone=backbone).to(device, dtype, memory_format=fmt)
+        built[name] = model.eval()
     params = {name: sum(p.numel() for p in m.parameters()) for name, m in built.items()}
     with torch.inference_mode():
         calls = {name: (lambda m=m: m(rgb, depth)) for name, m in built.items()}
@@ -123,6 +132,7 @@ def bench_backbone(args: argparse.Namespace, backbone: str, device: torch.device
             report["models"][name] = {
                 "params": params[name],
                 "latency_ms_median": round(1e3 * median, 2),
+                "latency_ms_min": round(1e3 * min(times[name]), 2),
                 "latency_ms_all": [round(1e3 * t, 2) for t in times[name]],
                 "fps": round(1.0 / median, 2),
             }
@@ -141,12 +151,19 @@ def bench_backbone(args: argparse.Namespace, backbone: str, device: torch.device
             fusion = interleaved(fusion_calls, device, max(args.repeats, 5), args.warmup)
             fcf_t = statistics.median(fusion["fcf"])
             stk_fuse_t = statistics.median(fusion["stacking"])
+            bif_min, stk_min = min(times["bifcnet"]), min(times["stacking"])
             report["bifcnet_vs_stacking"] = {
                 "latency_ratio": round(bif / stk, 4),
                 "overhead_pct_of_forward_whole_model": round(100.0 * (bif - stk) / bif, 2),
+                # The fastest round is the least disturbed one on a shared machine.
+                "overhead_pct_of_forward_whole_model_min": round(
+                    100.0 * (bif_min - stk_min) / bif_min, 2
+                ),
                 "fusion_modules_ms": {
                     "fcf": round(1e3 * fcf_t, 2),
                     "stacking": round(1e3 * stk_fuse_t, 2),
+                    "fcf_min": round(1e3 * min(fusion["fcf"]), 2),
+                    "stacking_min": round(1e3 * min(fusion["stacking"]), 2),
                 },
                 "overhead_pct_of_forward_fusion_modules": round(
                     100.0 * (fcf_t - stk_fuse_t) / bif, 2
@@ -165,6 +182,8 @@ def main(argv: List[str] | None = None) -> int:
         torch.backends.cudnn.benchmark = True
     if args.threads is not None:
         torch.set_num_threads(args.threads)
+    # Other processes on the machine inflate CPU timings; record how busy it was.
+    load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     results = [bench_backbone(args, b, device) for b in args.backbone]
     overheads = [
         r["bifcnet_vs_stacking"]["overhead_pct_of_forward_fusion_modules"]
@@ -173,6 +192,7 @@ def main(argv: List[str] | None = None) -> int:
     ]
     out = {
         "benchmark": "bench_model",
+        "load_average_1min_before": load_before,
         "device": str(device),
         "device_name": (
             torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name()
@@ -188,6 +208,11 @@ def main(argv: List[str] | None = None) -> int:
         "target_overhead_pct": TARGET_OVERHEAD_PCT,
         "meets_overhead_target": bool(overheads) and max(overheads) <= TARGET_OVERHEAD_PCT,
     }
+    if device.type == "cuda":
+        fps = [r["models"]["bifcnet"]["fps"] for r in results if "bifcnet" in r["models"]]
+        out["channels_last"] = args.channels_last
+        out["target_gpu_fps_bifcnet"] = TARGET_GPU_FPS
+        out["meets_gpu_fps_target"] = bool(fps) and min(fps) >= TARGET_GPU_FPS
     print(json.dumps(out, indent=2))
     return 0
 
