@@ -62,9 +62,9 @@ def sample_kinect_params(rng: np.random.Generator) -> KinectParams:
     """
     return KinectParams(
         angle_limit=rng.uniform(72.0, 80.0),
-        edge_radius=rng.uniform(1.0, 3.0),
+        edge_radius=rng.uniform(1.5, 4.0),
         edge_loss=rng.uniform(0.5, 0.9),
-        dropout=rng.uniform(0.005, 0.04),
+        dropout=rng.uniform(0.02, 0.10),
         dropout_scale=rng.uniform(3.0, 10.0),
         noise_scale=rng.uniform(0.8, 1.3),
     )

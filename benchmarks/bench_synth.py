@@ -1,0 +1,266 @@
+"""Benchmark of the synthetic scenes and the simulated trial: scene speed, depth realism
+against the real Kinect frames, and the grasp-success calibration. Prints JSON."""
+
+from __future__ import annotations
+
+import os
+
+# One core per process, as the targets are stated (set before numpy loads its BLAS).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real"
+# (file, metres per unit) of the real raw frames.
+REAL_FRAMES = {
+    "nyu_rcnn_raw": ("nyu_rcnn/depth_raw.png", 0.001),
+    "kinect2_esanet": ("kinect2_esanet/depth.png", 0.0001),
+    "nyu_sgacnet": ("nyu_sgacnet/depth.png", 0.001),
+    "tum": ("tum/depth.png", 0.0002),
+}
+
+
+def roughness(depth_m: np.ndarray) -> dict[str, float]:
+    """Noise read off a depth image alone, the same way for real and synthetic frames: the
+    mean |d - median5x5(d)| over pixels whose whole 5x5 window is valid and that are not at a
+    depth edge (residual under 50 mm), in millimetres, and divided by z² (Kinect v1 noise grows
+    with z²) in mm/m². A median would read 0 on millimetre-quantised data."""
+    import cv2
+
+    valid = (depth_m > 0).astype(np.uint8)
+    mm = np.clip(np.round(depth_m * 1000.0), 0, 65535).astype(np.uint16)
+    med = cv2.medianBlur(mm, 5).astype(np.float64) / 1000.0
+    full = cv2.erode(valid, np.ones((5, 5), np.uint8)).astype(bool)
+    if not full.any():
+        return {"mm": float("nan"), "mm_per_m2": float("nan")}
+    r = np.abs(depth_m[full] - med[full]) * 1000.0
+    z = depth_m[full]
+    return {
+        "mm": float(np.median(r)),
+        "mm_per_m2": float(np.median(r / z**2)),
+        "median_depth_m": float(np.median(z)),
+    }
+
+
+def real_stats() -> dict[str, dict[str, float]]:
+    import cv2
+
+    out = {}
+    for name, (rel, scale) in REAL_FRAMES.items():
+        path = REAL / rel
+        if not path.exists():
+            continue
+        d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float64)
+        if name == "kinect2_esanet":
+            d[d >= 65535] = 0  # saturated
+        d *= scale
+        out[name] = {"missing": float((d == 0).mean()), **roughness(d)}
+    raw = REAL / "nyu_rcnn" / "depth_raw.png"
+    filled = REAL / "nyu_rcnn" / "depth_filled.png"
+    if raw.exists() and filled.exists():
+        r = cv2.imread(str(raw), cv2.IMREAD_UNCHANGED).astype(np.float64) / 1000.0
+        f = cv2.imread(str(filled), cv2.IMREAD_UNCHANGED).astype(np.float64) / 1000.0
+        ok = r > 0
+        err = np.abs(r[ok] - f[ok]) * 1000.0
+        out["nyu_rcnn_raw"]["raw_vs_filled_mm"] = float(np.median(err))
+        out["nyu_rcnn_raw"]["raw_vs_filled_mm_per_m2"] = float(np.median(err / f[ok] ** 2))
+    return out
+
+
+def random_grasps(scene, rng, classes):
+    """One random pixel of ``classes`` per side of the collar centre, with its outward
+    direction: towards the nearest inner-edge pixel reversed for outer-edge points (as the
+    selection computes it), away from the collar centre for other cloth."""
+    lab = scene.label
+    collar = np.argwhere((lab == 1) | (lab == 2))
+    if len(collar) == 0:
+        return None
+    cv, cu = collar.mean(axis=0)
+    inner = np.argwhere(lab == 2)
+    out = []
+    for left in (True, False):
+        cand = np.argwhere(np.isin(lab, classes))
+        cand = cand[cand[:, 1] < cu] if left else cand[cand[:, 1] >= cu]
+        if len(cand) == 0:
+            return None
+        r, c = cand[rng.integers(len(cand))]
+        if tuple(classes) == (1,) and len(inner):
+            q = inner[np.argmin(((inner - [r, c]) ** 2).sum(axis=1))]
+            du, dv = c - q[1], r - q[0]
+        else:
+            du, dv = c - cu, r - cv
+        n = float(np.hypot(du, dv)) or 1.0
+        out.append((float(c), float(r), du / n, dv / n))
+    return out
+
+
+def one_scene(job):
+    """Generate scene ``seed``, measure it, and run the trials of every method on it."""
+    seed, size, steps, with_trials = job
+    import graspsel
+    from graspsel.sim import trial
+    from graspsel.synth import generate_scene
+
+    t0 = time.process_time()
+    s = generate_scene(seed, size=size, drape_steps=steps)
+    gen = time.process_time() - t0
+    cloth = s.label > 0
+    miss = s.depth == 0
+    d = s.depth.astype(np.float64) / 1000.0
+    ok = (s.depth > 0) & cloth
+    err = np.abs(d[ok] - s.depth_clean[ok]) * 1000.0
+    rec = {
+        "seed": seed,
+        "seconds": gen,
+        "missing_all": float(miss.mean()),
+        "missing_cloth": float(miss[cloth].mean()),
+        "causes_cloth": {k: float(v[cloth].mean()) for k, v in s.missing_causes.items()},
+        "roughness": roughness(d),
+        "cloth_error_mm": float(np.median(err)),
+        "cloth_error_mm_per_m2": float(np.median(err / s.depth_clean[ok] ** 2)),
+        "label_pixels": np.bincount(s.label.ravel(), minlength=4).tolist(),
+    }
+    if not with_trials:
+        return rec
+    rng = np.random.default_rng(seed)
+    methods = {}
+    for flat in ("paper", "circular"):
+        g = graspsel.select(
+            s.label, s.depth, camera=s.camera, T_base_camera=s.T_base_camera, flatness=flat
+        )
+        methods[f"select_{flat}"] = g if len(g) == 2 else None
+    methods["random_outer_edge"] = random_grasps(s, rng, (1,))
+    methods["random_cloth"] = random_grasps(s, rng, (1, 2, 3))
+    trials = {}
+    for name, grasps in methods.items():
+        if grasps is None:
+            trials[name] = {"success": False, "failure": "no grasps"}
+            continue
+        t0 = time.process_time()
+        r = trial(s, grasps).to_dict()
+        r["seconds"] = time.process_time() - t0
+        del r["grasp_points"]
+        trials[name] = r
+    rec["trials"] = trials
+    return rec
+
+
+def _success_at(r, threshold):
+    return bool(
+        r.get("held")
+        and all(r["held"])
+        and r["off_hanger"]
+        and r["upright"] > 0
+        and r["facing"] > 0
+        and r["coverage"] >= threshold
+    )
+
+
+def summarise(recs, real):
+    secs = [r["seconds"] for r in recs]
+    out = {
+        "scenes": len(recs),
+        "seconds_per_scene_median": float(np.median(secs)),
+        "seconds_per_scene_max": float(np.max(secs)),
+        "synthetic_depth": {
+            "missing_all_mean": float(np.mean([r["missing_all"] for r in recs])),
+            "missing_cloth_mean": float(np.mean([r["missing_cloth"] for r in recs])),
+            "missing_cloth_range": [
+                float(np.min([r["missing_cloth"] for r in recs])),
+                float(np.max([r["missing_cloth"] for r in recs])),
+            ],
+            "missing_cloth_by_cause": {
+                k: float(np.mean([r["causes_cloth"][k] for r in recs]))
+                for k in recs[0]["causes_cloth"]
+            },
+            "roughness_mm_median": float(np.median([r["roughness"]["mm"] for r in recs])),
+            "roughness_mm_per_m2_median": float(
+                np.median([r["roughness"]["mm_per_m2"] for r in recs])
+            ),
+            "cloth_error_vs_clean_mm_median": float(np.median([r["cloth_error_mm"] for r in recs])),
+            "cloth_error_vs_clean_mm_per_m2_median": float(
+                np.median([r["cloth_error_mm_per_m2"] for r in recs])
+            ),
+        },
+        "real_depth": real,
+    }
+    with_trials = [r for r in recs if "trials" in r]
+    if with_trials:
+        cal = {}
+        for name in with_trials[0]["trials"]:
+            rs = [r["trials"][name] for r in with_trials]
+            fails = {}
+            for t in rs:
+                if not t["success"]:
+                    fails[t["failure"]] = fails.get(t["failure"], 0) + 1
+            run = [t for t in rs if "coverage" in t]
+            cal[name] = {
+                "trials": len(rs),
+                "success_rate": float(np.mean([t["success"] for t in rs])),
+                "failures": fails,
+                "coverage_median": float(np.median([t["coverage"] for t in run])) if run else None,
+                "spread_median_m": float(
+                    np.median([t["spread"] for t in run if t["spread"] is not None])
+                )
+                if run
+                else None,
+                "success_rate_by_min_coverage": {
+                    str(th): float(
+                        np.mean([_success_at(t, th) if "coverage" in t else False for t in rs])
+                    )
+                    for th in (0.4, 0.5, 0.6)
+                },
+                "seconds_per_trial_median": float(np.median([t["seconds"] for t in run]))
+                if run
+                else None,
+            }
+        out["calibration"] = cal
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--scenes", type=int, default=60, help="scenes (trials run on each)")
+    ap.add_argument(
+        "--speed-only", type=int, default=0, help="extra scenes only timed and measured, no trials"
+    )
+    ap.add_argument("--size", type=int, nargs=2, default=(750, 750))
+    ap.add_argument("--drape-steps", type=int, default=90)
+    ap.add_argument("--seed", type=int, default=1000, help="first scene seed")
+    ap.add_argument("--workers", type=int, default=1, help="processes (each on one core)")
+    ap.add_argument("--out", help="also write the JSON (with per-scene records) here")
+    args = ap.parse_args(argv)
+    jobs = [(args.seed + i, tuple(args.size), args.drape_steps, True) for i in range(args.scenes)]
+    jobs += [
+        (args.seed + args.scenes + i, tuple(args.size), args.drape_steps, False)
+        for i in range(args.speed_only)
+    ]
+    if args.workers > 1:
+        with ProcessPoolExecutor(args.workers) as pool:
+            recs = list(pool.map(one_scene, jobs))
+    else:
+        recs = [one_scene(j) for j in jobs]
+    summary = summarise(recs, real_stats())
+    summary["machine"] = {
+        "cpus": os.cpu_count(),
+        "workers": args.workers,
+        "size": list(args.size),
+        "drape_steps": args.drape_steps,
+    }
+    json.dump(summary, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    if args.out:
+        Path(args.out).write_text(json.dumps({"summary": summary, "scenes": recs}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
