@@ -30,59 +30,73 @@ impl Collar {
     /// Crops `mask` to its collar. Pixels equal to `outer` are outer edge, equal to `inner`
     /// inner edge; a label equal to both counts as outer.
     pub fn from_labels<T: Copy + PartialEq>(mask: ArrayView2<'_, T>, outer: T, inner: T) -> Self {
+        let is_collar = |v: &T| *v == outer || *v == inner;
+        // Pass 1, the only one over the whole image: the box. A row is first tested with a
+        // branch-free count (vectorised for contiguous rows), and only rows that hold collar
+        // pixels are searched for their first and last one.
         let (mut r_lo, mut r_hi, mut c_lo, mut c_hi) = (usize::MAX, 0usize, usize::MAX, 0usize);
-        let (mut n_outer, mut n_inner) = (0usize, 0usize);
-        // u64 sums are exact for any image that fits in memory, so the centre is exact too.
-        // The column sum is taken in this pass, the row sum in the crop pass below.
-        let (mut sum_u, mut sum_v) = (0u64, 0u64);
         for (r, row) in mask.rows().into_iter().enumerate() {
-            let mut row_hit = false;
-            for (c, &value) in row.iter().enumerate() {
-                let is_outer = value == outer;
-                if is_outer || value == inner {
-                    if is_outer {
-                        n_outer += 1;
-                    } else {
-                        n_inner += 1;
+            let (first, last) = match row.as_slice() {
+                Some(slice) => {
+                    let hits = slice
+                        .iter()
+                        .fold(0usize, |n, v| n + usize::from(is_collar(v)));
+                    if hits == 0 {
+                        continue;
                     }
-                    sum_u += c as u64;
-                    row_hit = true;
-                    c_lo = c_lo.min(c);
-                    c_hi = c_hi.max(c);
+                    (
+                        slice.iter().position(is_collar),
+                        slice.iter().rposition(is_collar),
+                    )
                 }
-            }
-            if row_hit {
+                None => (row.iter().position(is_collar), {
+                    let n = row.len();
+                    row.iter().rev().position(is_collar).map(|k| n - 1 - k)
+                }),
+            };
+            if let (Some(first), Some(last)) = (first, last) {
                 r_lo = r_lo.min(r);
                 r_hi = r;
+                c_lo = c_lo.min(first);
+                c_hi = c_hi.max(last);
             }
         }
-        if n_outer + n_inner == 0 {
+        if r_lo == usize::MAX {
             return Collar {
                 row0: 0,
                 col0: 0,
                 height: 0,
                 width: 0,
                 class: Vec::new(),
-                n_outer,
-                n_inner,
+                n_outer: 0,
+                n_inner: 0,
                 centre: None,
             };
         }
+        // Pass 2, over the box: classes, counts and the centre. u64 sums are exact for any
+        // image that fits in memory, so the centre is exact too.
         let height = r_hi - r_lo + 1;
         let width = c_hi - c_lo + 1;
         let mut class = vec![OTHER; height * width];
+        let (mut n_outer, mut n_inner) = (0usize, 0usize);
+        let (mut sum_u, mut sum_v) = (0u64, 0u64);
         for r in 0..height {
             let row = mask.row(r_lo + r);
             let dst = &mut class[r * width..(r + 1) * width];
             for (c, slot) in dst.iter_mut().enumerate() {
                 let value = row[c_lo + c];
-                if value == outer {
-                    *slot = OUTER;
-                    sum_v += (r_lo + r) as u64;
+                let k = if value == outer {
+                    n_outer += 1;
+                    OUTER
                 } else if value == inner {
-                    *slot = INNER;
-                    sum_v += (r_lo + r) as u64;
-                }
+                    n_inner += 1;
+                    INNER
+                } else {
+                    continue;
+                };
+                *slot = k;
+                sum_u += (c_lo + c) as u64;
+                sum_v += (r_lo + r) as u64;
             }
         }
         let n = (n_outer + n_inner) as f64;
