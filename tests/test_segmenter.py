@@ -288,6 +288,7 @@ def test_segmenter_rgb_only_model_needs_no_depth(tmp_path):
     mask = seg.predict(rgb)
     assert mask.shape == (20, 24) and mask.max() < 3
     assert np.array_equal(seg.predict(rgb, depth_mm, depth_scale=0.001), mask)
+    assert np.array_equal(seg.predict(rgb, depth_mm), mask)  # depth ignored, scale not needed
 
 
 def test_segmenter_hha_model(tmp_path):

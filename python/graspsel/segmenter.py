@@ -215,8 +215,8 @@ class Segmenter:
         Args:
             rgb: ``uint8 (H, W, 3)``, RGB channel order.
             depth: ``uint16 (H, W)`` in sensor units or ``float32/64 (H, W)`` in metres (0 and
-                NaN mean no depth); ``uint8 (H, W, 3)`` for an HHA model; may be None for the
-                RGB-only model.
+                NaN mean no depth); ``uint8 (H, W, 3)`` for an HHA model; the RGB-only model
+                ignores it (None is fine).
             depth_scale: metres per unit of uint16 depth; defaults to the checkpoint's.
             return_probs: also return the class probabilities.
 
@@ -226,10 +226,11 @@ class Segmenter:
         """
         rgb_t = self._rgb_tensor(rgb)
         size = (rgb.shape[0], rgb.shape[1])
-        if depth is None:
-            if self.module.uses_depth:
-                raise ValueError("depth is required by this RGB-D model")
+        if not self.module.uses_depth:
+            # The RGB-only baseline ignores depth, so pipelines may pass it unconditionally.
             depth_t = None
+        elif depth is None:
+            raise ValueError("depth is required by this RGB-D model")
         else:
             depth_t = self._depth_tensor(depth, size, depth_scale)
         with torch.inference_mode():
