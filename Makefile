@@ -28,7 +28,7 @@ demo: dev
 lint: $(VENV)
 	cargo clippy --all-targets --features python -- -D warnings
 	cargo clippy --all-targets -- -D warnings
-	.venv/bin/ruff check python tests benchmarks training
+	.venv/bin/ruff check python tests benchmarks $(wildcard training)
 
 rust-test:
 	cargo nextest run --no-fail-fast

@@ -1,6 +1,6 @@
 """Type stubs and user documentation of graspsel's Rust core (``graspsel._core``)."""
 
-from typing import Any, Literal, Optional, Sequence, Union, final
+from typing import Any, Literal, final
 
 import numpy as np
 import numpy.typing as npt
@@ -79,19 +79,19 @@ class Grasp:
     def depth(self) -> float:
         """Metres: the mean valid depth of the 4 neighbours."""
     @property
-    def point_camera(self) -> Optional[tuple[float, float, float]]:
+    def point_camera(self) -> tuple[float, float, float] | None:
         """The grasp point in the camera's optical frame, metres."""
     @property
-    def point_base(self) -> Optional[tuple[float, float, float]]:
+    def point_base(self) -> tuple[float, float, float] | None:
         """The grasp point in the robot's base frame, metres."""
     @property
-    def approach(self) -> Optional[tuple[float, float, float]]:
+    def approach(self) -> tuple[float, float, float] | None:
         """Unit grasp direction d in the base frame, at 45° to base +x (the pose's z axis)."""
     @property
-    def pose(self) -> Optional[npt.NDArray[np.float64]]:
+    def pose(self) -> npt.NDArray[np.float64] | None:
         """T_base_gripper, 4x4: z axis = approach, x axis = base x orthogonalised to it."""
     @property
-    def quaternion(self) -> Optional[tuple[float, float, float, float]]:
+    def quaternion(self) -> tuple[float, float, float, float] | None:
         """The pose's rotation as (x, y, z, w), w >= 0."""
     def to_dict(self) -> dict[str, Any]:
         """Plain Python values, ready for ``json.dump``."""
@@ -103,7 +103,7 @@ class Selection:
     @property
     def grasps(self) -> list[Grasp]: ...
     @property
-    def centre(self) -> Optional[tuple[float, float]]:
+    def centre(self) -> tuple[float, float] | None:
         """Mean (u, v) of the collar's outer and inner pixels."""
     @property
     def n_outer(self) -> int: ...
@@ -120,15 +120,15 @@ _Flatness = Literal["paper", "circular"]
 
 def select(
     mask: npt.NDArray[np.integer[Any]],
-    depth: npt.NDArray[Union[np.uint16, np.uint32, np.float32, np.float64]],
+    depth: npt.NDArray[np.uint16 | np.uint32 | np.float32 | np.float64],
     *,
-    camera: Optional[Camera] = None,
-    T_base_camera: Optional[Union[npt.ArrayLike, Sequence[Sequence[float]]]] = None,
-    depth_scale: Optional[float] = None,
+    camera: Camera | None = None,
+    T_base_camera: npt.ArrayLike | None = None,
+    depth_scale: float | None = None,
     outer_label: int = 1,
     inner_label: int = 2,
     radius: int = 3,
-    min_neighbours: Optional[int] = None,
+    min_neighbours: int | None = None,
     flatness: _Flatness = "paper",
 ) -> list[Grasp]:
     """Chooses at most one grasp per side of the collar, left first (SPEC §2-3).
@@ -153,15 +153,15 @@ def select(
 
 def select_report(
     mask: npt.NDArray[np.integer[Any]],
-    depth: npt.NDArray[Union[np.uint16, np.uint32, np.float32, np.float64]],
+    depth: npt.NDArray[np.uint16 | np.uint32 | np.float32 | np.float64],
     *,
-    camera: Optional[Camera] = None,
-    T_base_camera: Optional[Union[npt.ArrayLike, Sequence[Sequence[float]]]] = None,
-    depth_scale: Optional[float] = None,
+    camera: Camera | None = None,
+    T_base_camera: npt.ArrayLike | None = None,
+    depth_scale: float | None = None,
     outer_label: int = 1,
     inner_label: int = 2,
     radius: int = 3,
-    min_neighbours: Optional[int] = None,
+    min_neighbours: int | None = None,
     flatness: _Flatness = "paper",
 ) -> Selection:
     """``select``, returning the grasps with the collar's centre and per-side candidate counts."""
@@ -172,7 +172,7 @@ def flatness_map(
     outer_label: int = 1,
     inner_label: int = 2,
     radius: int = 3,
-    min_neighbours: Optional[int] = None,
+    min_neighbours: int | None = None,
     flatness: _Flatness = "paper",
 ) -> npt.NDArray[np.float64]:
     """F at every candidate outer pixel, NaN elsewhere: float64 (H, W), for plots and debugging."""

@@ -1,4 +1,4 @@
-"""`graspsel demo`: the whole job on built-in data, from an RGB-D scene to grasp poses and a picture."""
+"""`graspsel demo`: the whole job on built-in data, from an RGB-D scene to grasps and a picture."""
 
 from __future__ import annotations
 
