@@ -1,10 +1,12 @@
 //! Exact nearest inner-edge pixel for every outer-edge pixel (SPEC §2.2).
 //!
-//! A squared Euclidean distance transform (Meijster, Roerdink and Hesselink 2000) gives every
-//! outer pixel's exact minimal squared distance d² in O(box) integer arithmetic. The spec's
-//! tie-break, smallest (d², row, column), is then the first inner pixel among the lattice
-//! points at squared distance exactly d², taken in (row, column) order; those few points come
-//! from a table built once per call, so each outer pixel costs a handful of lookups.
+//! A separable exact Euclidean distance transform (Meijster, Roerdink and Hesselink 2000) that
+//! carries the spec's whole tie-break: each column's candidate is its nearest inner pixel above
+//! or below (the upper one on a tie), and the lower envelope of the parabolas
+//! (x − i)² + g(i)² is taken in the lexicographic order (squared distance, row, column), so the
+//! envelope's winner at every pixel is exactly the smallest such triple. Two parabolas tie only
+//! at their one intersection, and only where it falls on an integer; there the row decides.
+//! O(box) time whatever the mask, with no search around a pixel.
 
 use rayon::prelude::*;
 
@@ -31,170 +33,141 @@ impl Offset {
 /// Below this many outer pixels the work is too small to pay for rayon's fork-join.
 const PARALLEL_MIN_OUTER: usize = 8192;
 
-/// Largest d² whose lattice circle comes from the table; beyond it (an outer pixel hundreds of
-/// pixels from any inner pixel, which only odd masks have) the circle is scanned row by row.
-const CIRCLE_TABLE_MAX_D2: u64 = 1 << 14;
+/// Per pixel of the box: the vertical distance g to the nearest inner pixel of its column and
+/// that pixel's row (`i64::MAX` where the column has none, so such a column loses every tie).
+struct Columns {
+    g: Vec<i64>,
+    row: Vec<i64>,
+    /// Larger than any real distance on the box, small enough that its square cannot overflow.
+    inf: i64,
+}
 
-/// Exact squared distance from every pixel of the collar's box to the nearest inner pixel,
-/// row-major, in every row that holds an outer pixel; `u64::MAX` in other rows and where the
-/// box has no inner pixel.
-pub fn squared_distances(collar: &Collar) -> Vec<u64> {
-    let (h, w) = (collar.height, collar.width);
-    if h == 0 || w == 0 {
-        return Vec::new();
-    }
-    // Larger than any real distance on the box, small enough that its square cannot overflow.
-    let inf = (h + w) as i64;
-    // Phase 1: vertical distance to the nearest inner pixel in the same column, two passes
-    // over whole rows so that memory streams and the loop vectorises over columns.
-    let mut g = vec![inf; h * w];
-    for r in 0..h {
-        for c in 0..w {
-            let i = r * w + c;
-            g[i] = if collar.class[i] == INNER {
-                0
-            } else if r > 0 {
-                (g[i - w] + 1).min(inf)
-            } else {
-                inf
-            };
-        }
-    }
-    for r in (0..h.saturating_sub(1)).rev() {
-        for c in 0..w {
-            let i = r * w + c;
-            g[i] = g[i].min(g[i + w] + 1);
-        }
-    }
-    // Phase 2: lower envelope of the parabolas (x − i)² + g(i)² along each row.
-    let mut out = vec![u64::MAX; h * w];
-    let mut s = vec![0i64; w];
-    let mut t = vec![0i64; w];
-    let wi = w as i64;
-    for r in 0..h {
-        // Only outer pixels need a distance; rows without any skip the envelope.
-        if !collar.class[r * w..(r + 1) * w].contains(&OUTER) {
-            continue;
-        }
-        let gr = &g[r * w..(r + 1) * w];
-        let f = |x: i64, i: i64| (x - i) * (x - i) + gr[i as usize] * gr[i as usize];
-        // floor(n / d), d > 0, through f64: n and d are exact (< 2^53) and a non-integer
-        // quotient is at least 1/d from the next integer, far more than the division's
-        // rounding, so truncating and stepping down for negative remainders is exact; an f64
-        // division is several times cheaper than a 64-bit idiv.
-        let sep = |i: i64, u: i64| {
-            let (gi, gu) = (gr[i as usize], gr[u as usize]);
-            let (n, d) = (u * u - i * i + gu * gu - gi * gi, 2 * (u - i));
-            let q = (n as f64 / d as f64) as i64;
-            if q * d > n {
-                q - 1
-            } else {
-                q
+impl Columns {
+    fn new(collar: &Collar) -> Self {
+        let (h, w) = (collar.height, collar.width);
+        let inf = (h + w) as i64;
+        // Distance to the nearest inner pixel at or above, then at or below; row by row, so
+        // that memory streams and the loops vectorise over columns.
+        let mut up = vec![inf; h * w];
+        for r in 0..h {
+            for c in 0..w {
+                let i = r * w + c;
+                up[i] = if collar.class[i] == INNER {
+                    0
+                } else if r > 0 {
+                    (up[i - w] + 1).min(inf)
+                } else {
+                    inf
+                };
             }
-        };
-        let mut q: i64 = 0;
-        s[0] = 0;
-        t[0] = 0;
-        for u in 1..wi {
-            while q >= 0 && f(t[q as usize], s[q as usize]) > f(t[q as usize], u) {
-                q -= 1;
-            }
-            if q < 0 {
-                q = 0;
-                s[0] = u;
-            } else {
-                let x = 1 + sep(s[q as usize], u);
-                if x < wi {
-                    q += 1;
-                    s[q as usize] = u;
-                    t[q as usize] = x;
+        }
+        let mut g = vec![inf; h * w];
+        let mut row = vec![i64::MAX; h * w];
+        let mut down = vec![inf; w];
+        for r in (0..h).rev() {
+            for c in 0..w {
+                let i = r * w + c;
+                down[c] = if collar.class[i] == INNER {
+                    0
+                } else {
+                    (down[c] + 1).min(inf)
+                };
+                let (u, d) = (up[i], down[c]);
+                // The upper one wins a tie: it has the smaller row.
+                if u <= d && u < inf {
+                    g[i] = u;
+                    row[i] = r as i64 - u;
+                } else if d < inf {
+                    g[i] = d;
+                    row[i] = r as i64 + d;
                 }
             }
         }
-        for u in (0..wi).rev() {
-            let d = f(u, s[q as usize]);
-            // A distance built only from `inf` columns means "no inner pixel on the box".
-            out[r * w + u as usize] = if d >= inf * inf { u64::MAX } else { d as u64 };
-            if u == t[q as usize] {
-                q -= 1;
-            }
-        }
-    }
-    out
-}
-
-/// The lattice offsets (dv, du) with dv² + du² = d² for every d² up to a maximum, each list in
-/// (row, column) order; counting sort on d² keeps the generation order within a bucket.
-struct Circles {
-    start: Vec<usize>,
-    points: Vec<(i32, i32)>,
-}
-
-impl Circles {
-    fn new(max_d2: u64) -> Self {
-        let radius = max_d2.isqrt() as i64;
-        let mut start = vec![0usize; max_d2 as usize + 2];
-        let each = |f: &mut dyn FnMut(i64, i64, usize)| {
-            for dv in -radius..=radius {
-                let rem = max_d2 - (dv * dv) as u64;
-                let du_max = rem.isqrt() as i64;
-                for du in -du_max..=du_max {
-                    f(dv, du, (dv * dv + du * du) as usize);
-                }
-            }
-        };
-        each(&mut |_, _, d2| start[d2 + 1] += 1);
-        for i in 1..start.len() {
-            start[i] += start[i - 1];
-        }
-        let mut fill = start.clone();
-        let mut points = vec![(0, 0); start[start.len() - 1]];
-        each(&mut |dv, du, d2| {
-            points[fill[d2]] = (dv as i32, du as i32);
-            fill[d2] += 1;
-        });
-        Circles { start, points }
-    }
-
-    fn circle(&self, d2: u64) -> &[(i32, i32)] {
-        let d2 = d2 as usize;
-        &self.points[self.start[d2]..self.start[d2 + 1]]
+        Columns { g, row, inf }
     }
 }
 
-/// The first inner pixel in (row, column) order among `points` around (r, c), as an offset.
-#[inline]
-fn first_inner(
+/// The nearest inner pixel (row, column) of every outer pixel in box row `r`, written into
+/// `dst` as offsets. `s` and `t` are scratch of the row's width.
+fn nearest_in_row(
     collar: &Collar,
+    cols: &Columns,
     r: usize,
-    c: usize,
-    points: impl Iterator<Item = (i64, i64)>,
-) -> Option<Offset> {
-    let (h, w) = (collar.height as i64, collar.width as i64);
-    for (dv, du) in points {
-        let (y, x) = (r as i64 + dv, c as i64 + du);
-        if y >= 0 && y < h && x >= 0 && x < w && collar.class[(y * w + x) as usize] == INNER {
-            return Some(Offset {
-                du: -du as i32,
-                dv: -dv as i32,
+    dst: &mut [Option<Offset>],
+    s: &mut [i64],
+    t: &mut [i64],
+) {
+    let w = collar.width;
+    let class = &collar.class[r * w..(r + 1) * w];
+    if !class.contains(&OUTER) {
+        return;
+    }
+    let g = &cols.g[r * w..(r + 1) * w];
+    let frow = &cols.row[r * w..(r + 1) * w];
+    let key = |x: i64, i: i64| {
+        let gi = g[i as usize];
+        ((x - i) * (x - i) + gi * gi, frow[i as usize], i)
+    };
+    // First x at which parabola u (u > i) beats parabola i in the (d², row, column) order.
+    let start = |i: i64, u: i64| {
+        let (gi, gu) = (g[i as usize], g[u as usize]);
+        let (n, d) = (u * u - i * i + gu * gu - gi * gi, 2 * (u - i));
+        // floor(n / d) through f64: n and d are exact (< 2^53) and a non-integer quotient is
+        // at least 1/d from the next integer, far more than the division's rounding; an f64
+        // division is several times cheaper than a 64-bit idiv.
+        let mut q = (n as f64 / d as f64) as i64;
+        if q * d > n {
+            q -= 1;
+        }
+        let tie_at_q = q * d == n;
+        // At an integer intersection the values tie; u takes it only with the smaller row
+        // (equal rows leave it to i, the smaller column).
+        if tie_at_q && frow[u as usize] < frow[i as usize] {
+            q
+        } else {
+            q + 1
+        }
+    };
+    let wi = w as i64;
+    let mut q: usize = 0;
+    s[0] = 0;
+    t[0] = 0;
+    for u in 1..wi {
+        loop {
+            if key(t[q], u) < key(t[q], s[q]) {
+                if q == 0 {
+                    s[0] = u;
+                    t[0] = 0;
+                    break;
+                }
+                q -= 1;
+                continue;
+            }
+            let x = start(s[q], u);
+            if x < wi {
+                q += 1;
+                s[q] = u;
+                t[q] = x;
+            }
+            break;
+        }
+    }
+    for x in (0..wi).rev() {
+        if class[x as usize] == OUTER {
+            let i = s[q];
+            debug_assert!(
+                g[i as usize] < cols.inf,
+                "every row of the box sees an inner pixel"
+            );
+            dst[x as usize] = Some(Offset {
+                du: (x - i) as i32,
+                dv: (r as i64 - frow[i as usize]) as i32,
             });
         }
+        if q > 0 && x == t[q] {
+            q -= 1;
+        }
     }
-    None
-}
-
-/// The lattice circle of radius² `d2` in (row, column) order, generated row by row.
-fn circle_scan(d2: u64) -> impl Iterator<Item = (i64, i64)> {
-    let radius = d2.isqrt() as i64;
-    (-radius..=radius).flat_map(move |dv| {
-        let rem = d2 - (dv * dv) as u64;
-        let du = rem.isqrt() as i64;
-        let on_circle = du * du == rem as i64;
-        // Left point, then the right one unless both are the same (du = 0).
-        let left = on_circle.then_some((dv, -du));
-        let right = (on_circle && du != 0).then_some((dv, du));
-        left.into_iter().chain(right)
-    })
 }
 
 /// For every outer pixel of the collar, the offset to its nearest inner pixel under the
@@ -206,47 +179,17 @@ pub fn outward_offsets(collar: &Collar) -> Vec<Option<Offset>> {
     if collar.n_inner == 0 || collar.n_outer == 0 {
         return out;
     }
-    let d2 = squared_distances(collar);
-    let max_d2 = collar
-        .class
-        .iter()
-        .zip(&d2)
-        .filter(|(&k, _)| k == OUTER)
-        .map(|(_, &d)| d)
-        .max()
-        .unwrap_or(0)
-        .min(CIRCLE_TABLE_MAX_D2);
-    let circles = Circles::new(max_d2);
-    let row = |r: usize, dst: &mut [Option<Offset>]| {
-        for (c, slot) in dst.iter_mut().enumerate() {
-            let i = r * w + c;
-            if collar.class[i] != OUTER {
-                continue;
-            }
-            let d = d2[i];
-            *slot = if d <= max_d2 {
-                let pts = circles
-                    .circle(d)
-                    .iter()
-                    .map(|&(dv, du)| (i64::from(dv), i64::from(du)));
-                first_inner(collar, r, c, pts)
-            } else {
-                first_inner(collar, r, c, circle_scan(d))
-            };
-            debug_assert!(
-                slot.is_some(),
-                "the exact transform puts an inner pixel on the circle"
-            );
-        }
-    };
+    let cols = Columns::new(collar);
     if collar.n_outer >= PARALLEL_MIN_OUTER {
-        out.par_chunks_mut(w)
-            .enumerate()
-            .for_each(|(r, dst)| row(r, dst));
+        out.par_chunks_mut(w).enumerate().for_each_init(
+            || (vec![0i64; w], vec![0i64; w]),
+            |(s, t), (r, dst)| nearest_in_row(collar, &cols, r, dst, s, t),
+        );
     } else {
-        out.chunks_mut(w)
-            .enumerate()
-            .for_each(|(r, dst)| row(r, dst));
+        let (mut s, mut t) = (vec![0i64; w], vec![0i64; w]);
+        for (r, dst) in out.chunks_mut(w).enumerate() {
+            nearest_in_row(collar, &cols, r, dst, &mut s, &mut t);
+        }
     }
     out
 }
@@ -256,98 +199,104 @@ mod tests {
     use super::*;
     use ndarray::Array2;
 
-    fn brute(is_f: &[bool], h: usize, w: usize) -> Vec<u64> {
-        let mut out = vec![u64::MAX; h * w];
-        for r in 0..h {
-            for c in 0..w {
-                for rr in 0..h {
-                    for cc in 0..w {
-                        if is_f[rr * w + cc] {
-                            let d = (r.abs_diff(rr).pow(2) + c.abs_diff(cc).pow(2)) as u64;
-                            out[r * w + c] = out[r * w + c].min(d);
-                        }
-                    }
+    /// All pairs: the smallest (d², row, column) inner pixel of every outer pixel.
+    fn brute(collar: &Collar) -> Vec<Option<Offset>> {
+        let (h, w) = (collar.height, collar.width);
+        let inner: Vec<(usize, usize)> = (0..h * w)
+            .filter(|&i| collar.class[i] == INNER)
+            .map(|i| (i / w, i % w))
+            .collect();
+        (0..h * w)
+            .map(|i| {
+                let (r, c) = (i / w, i % w);
+                if collar.class[i] != OUTER || inner.is_empty() {
+                    return None;
                 }
-            }
-        }
-        out
-    }
-
-    #[test]
-    fn distance_transform_matches_brute_force_on_pseudo_random_grids() {
-        let mut state = 0x9e3779b97f4a7c15u64;
-        for trial in 0..300 {
-            let h = 1 + trial % 13;
-            let w = 1 + (trial * 7) % 17;
-            let density = 1 + trial % 5;
-            let class: Vec<u8> = (0..h * w)
-                .map(|_| {
-                    state ^= state << 13;
-                    state ^= state >> 7;
-                    state ^= state << 17;
-                    if state % 10 < density as u64 {
-                        INNER
-                    } else {
-                        OUTER
-                    }
+                let (_, qr, qc) = inner
+                    .iter()
+                    .map(|&(a, b)| (r.abs_diff(a).pow(2) + c.abs_diff(b).pow(2), a, b))
+                    .min()
+                    .unwrap();
+                Some(Offset {
+                    du: c as i32 - qc as i32,
+                    dv: r as i32 - qr as i32,
                 })
-                .collect();
-            let n_inner = class.iter().filter(|&&k| k == INNER).count();
-            let collar = Collar {
-                row0: 0,
-                col0: 0,
-                height: h,
-                width: w,
-                n_outer: h * w - n_inner,
-                n_inner,
-                centre: Some((0.0, 0.0)),
-                class,
-            };
-            let is_f: Vec<bool> = collar.class.iter().map(|&k| k == INNER).collect();
-            let (got, want) = (squared_distances(&collar), brute(&is_f, h, w));
-            for i in (0..h * w).filter(|&i| collar.class[i] == OUTER) {
-                assert_eq!(got[i], want[i], "grid {h}x{w}, pixel {i}");
-            }
-        }
+            })
+            .collect()
     }
 
     #[test]
-    fn circle_table_and_scan_list_the_same_points_in_order() {
-        let circles = Circles::new(2000);
-        for d2 in 0..=2000u64 {
-            let table: Vec<(i64, i64)> = circles
-                .circle(d2)
-                .iter()
-                .map(|&(a, b)| (i64::from(a), i64::from(b)))
-                .collect();
-            let scan: Vec<(i64, i64)> = circle_scan(d2).collect();
-            assert_eq!(table, scan, "d2 = {d2}");
+    fn nearest_matches_all_pairs_with_ties_on_pseudo_random_grids() {
+        let mut state = 0x9e3779b97f4a7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for trial in 0..600 {
+            let h = 1 + trial % 17;
+            let w = 1 + (trial * 7) % 23;
+            // Sparse inner pixels make wide, tie-rich searches; dense ones short ones.
+            let density = [1, 2, 5, 20, 50][trial % 5];
+            let m = Array2::from_shape_fn((h, w), |_| {
+                let v = next() % 100;
+                if v < density {
+                    2u8
+                } else if v < 80 {
+                    1
+                } else {
+                    0
+                }
+            });
+            let collar = Collar::from_labels(m.view(), 1, 2);
+            assert_eq!(
+                outward_offsets(&collar),
+                brute(&collar),
+                "trial {trial}, {h}x{w}"
+            );
         }
-        assert_eq!(circles.circle(25).len(), 12);
     }
 
     #[test]
     fn ties_go_to_the_smallest_row_then_column() {
-        // Outer pixel at the centre of a 5x5 box, inner pixels at its 4 neighbours' distance 2.
+        // Outer pixel at the centre of a 5x5 box, inner pixels at distance 2 on all four sides.
         let mut m = Array2::<u8>::zeros((5, 5));
         m[[2, 2]] = 1;
         for (r, c) in [(0, 2), (2, 0), (2, 4), (4, 2)] {
             m[[r, c]] = 2;
         }
-        let at = |collar: &Collar, off: &[Option<Offset>]| {
-            off[(2 - collar.row0) * collar.width + (2 - collar.col0)].unwrap()
+        let at = |m: &Array2<u8>| {
+            let collar = Collar::from_labels(m.view(), 1, 2);
+            outward_offsets(&collar)[(2 - collar.row0) * collar.width + (2 - collar.col0)].unwrap()
         };
-        let collar = Collar::from_labels(m.view(), 1, 2);
-        let centre = at(&collar, &outward_offsets(&collar));
         assert_eq!(
-            (centre.du, centre.dv),
-            (0, 2),
+            at(&m),
+            Offset { du: 0, dv: 2 },
             "the inner pixel above wins (row 0)"
         );
-        // Remove the one above: the left one (row 2, column 0) beats the right one.
         m[[0, 2]] = 0;
+        assert_eq!(
+            at(&m),
+            Offset { du: 2, dv: 0 },
+            "then the left one (row 2, column 0)"
+        );
+        m[[2, 0]] = 0;
+        assert_eq!(
+            at(&m),
+            Offset { du: -2, dv: 0 },
+            "then the right one (row 2, column 4)"
+        );
+    }
+
+    #[test]
+    fn a_lone_inner_pixel_far_away_is_found_in_linear_time() {
+        // The case that would make a search around each pixel quadratic.
+        let mut m = Array2::<u8>::from_elem((400, 500), 1);
+        m[[399, 0]] = 2;
         let collar = Collar::from_labels(m.view(), 1, 2);
-        let p = at(&collar, &outward_offsets(&collar));
-        assert_eq!((p.du, p.dv), (2, 0));
+        let off = outward_offsets(&collar);
+        assert_eq!(off[0], Some(Offset { du: 0, dv: -399 }));
+        assert_eq!(off[499], Some(Offset { du: 499, dv: -399 }));
     }
 }
