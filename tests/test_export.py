@@ -108,6 +108,17 @@ def test_export_torch_export_program_matches_at_two_sizes(tmp_path):
             torch.testing.assert_close(program(rgb, depth), seg.module(rgb, depth))
 
 
+def test_export_through_the_graspsel_command(tmp_path, capsys):
+    cli = pytest.importorskip("graspsel.cli")
+    ckpt = make_checkpoint(tmp_path / "m.pt", "deeplabv3plus_rgb")
+    out = tmp_path / "rgb.onnx"
+    assert cli.main(["export", "--checkpoint", str(ckpt), "--onnx", str(out)]) == 0
+    assert out.is_file()
+    missing = str(tmp_path / "none.pt")
+    assert cli.main(["export", "--checkpoint", missing, "--onnx", str(out)]) == 2
+    assert "is not a file" in capsys.readouterr().err
+
+
 def test_export_cli_needs_an_output(tmp_path):
     parser = argparse.ArgumentParser()
     export.register(parser.add_subparsers(dest="command"))
