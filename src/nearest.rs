@@ -65,14 +65,14 @@ impl Columns {
         let mut row = vec![i64::MAX; h * w];
         let mut down = vec![inf; w];
         for r in (0..h).rev() {
-            for c in 0..w {
+            for (c, down) in down.iter_mut().enumerate() {
                 let i = r * w + c;
-                down[c] = if collar.class[i] == INNER {
+                *down = if collar.class[i] == INNER {
                     0
                 } else {
-                    (down[c] + 1).min(inf)
+                    (*down + 1).min(inf)
                 };
-                let (u, d) = (up[i], down[c]);
+                let (u, d) = (up[i], *down);
                 // The upper one wins a tie: it has the smaller row.
                 if u <= d && u < inf {
                     g[i] = u;
