@@ -50,10 +50,20 @@ def make_checkpoint(path, name):
     )
 
 
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """Each variant's Segmenter and its ONNX file, exported once for the module."""
+    out = {}
+    for name in ("bifcnet", "stacking", "deeplabv3plus_rgb"):
+        folder = tmp_path_factory.mktemp(name)
+        seg = Segmenter.from_checkpoint(make_checkpoint(folder / "m.pt", name), device="cpu")
+        out[name] = (seg, export.export_onnx(seg, folder / "m.onnx"))
+    return out
+
+
 @pytest.mark.parametrize("name", ["bifcnet", "stacking", "deeplabv3plus_rgb"])
-def test_export_onnxruntime_matches_pytorch_at_two_sizes(name, tmp_path):
-    seg = Segmenter.from_checkpoint(make_checkpoint(tmp_path / "m.pt", name), device="cpu")
-    path = export.export_onnx(seg, tmp_path / "m.onnx")
+def test_export_onnxruntime_matches_pytorch_at_two_sizes(name, exported):
+    seg, path = exported[name]
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     wanted = ["rgb", "depth"] if name != "deeplabv3plus_rgb" else ["rgb"]
     assert [i.name for i in session.get_inputs()] == wanted  # unused depth is pruned
@@ -67,13 +77,13 @@ def test_export_onnxruntime_matches_pytorch_at_two_sizes(name, tmp_path):
         assert got.shape == (1, 4, h, w)
         assert expected.std() > 1e-3  # logits that vary, so the comparison means something
         np.testing.assert_allclose(got, expected, atol=1e-4, rtol=0)
+    onnx.checker.check_model(onnx.load(str(path)))
 
 
-def test_export_graph_includes_the_normalisation(tmp_path):
+def test_export_graph_includes_the_normalisation(exported):
     # The ONNX graph takes camera units: feeding it raw 0..255 RGB and metres must give the
     # logits of the model applied to normalised inputs.
-    seg = Segmenter.from_checkpoint(make_checkpoint(tmp_path / "m.pt", "bifcnet"), device="cpu")
-    path = export.export_onnx(seg, tmp_path / "m.onnx")
+    seg, path = exported["bifcnet"]
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     rgb, depth = export.example_inputs(seg.module, 48, 32, seed=3)
     depth[0, 0, :4, :4] = float("nan")
@@ -86,16 +96,16 @@ def test_export_graph_includes_the_normalisation(tmp_path):
     np.testing.assert_allclose(got, expected, atol=1e-4, rtol=0)
 
 
-def test_export_cli_subcommand_writes_and_checks(tmp_path, capsys):
-    ckpt = make_checkpoint(tmp_path / "m.pt", "stacking")
-    parser = argparse.ArgumentParser()
-    export.register(parser.add_subparsers(dest="command"))
-    out = tmp_path / "model.onnx"
-    args = parser.parse_args(["export", "--checkpoint", str(ckpt), "--onnx", str(out), "--check"])
-    assert args.func(args) == 0
+def test_export_through_the_graspsel_command_with_check(tmp_path, capsys):
+    cli = pytest.importorskip("graspsel.cli")
+    ckpt = make_checkpoint(tmp_path / "m.pt", "deeplabv3plus_rgb")
+    out = tmp_path / "rgb.onnx"
+    assert cli.main(["export", "--checkpoint", str(ckpt), "--onnx", str(out), "--check"]) == 0
     text = capsys.readouterr().out
-    assert out.is_file() and "max |difference|" in text
-    onnx.checker.check_model(onnx.load(str(out)))
+    assert out.is_file() and "max |difference|" in text and "scaled" in text
+    missing = str(tmp_path / "none.pt")
+    assert cli.main(["export", "--checkpoint", missing, "--onnx", str(out)]) == 2
+    assert "is not a file" in capsys.readouterr().err
 
 
 def test_export_torch_export_program_matches_at_two_sizes(tmp_path):
@@ -106,17 +116,6 @@ def test_export_torch_export_program_matches_at_two_sizes(tmp_path):
         rgb, depth = export.example_inputs(seg.module, h, w, seed=20 + i)
         with torch.no_grad():
             torch.testing.assert_close(program(rgb, depth), seg.module(rgb, depth))
-
-
-def test_export_through_the_graspsel_command(tmp_path, capsys):
-    cli = pytest.importorskip("graspsel.cli")
-    ckpt = make_checkpoint(tmp_path / "m.pt", "deeplabv3plus_rgb")
-    out = tmp_path / "rgb.onnx"
-    assert cli.main(["export", "--checkpoint", str(ckpt), "--onnx", str(out)]) == 0
-    assert out.is_file()
-    missing = str(tmp_path / "none.pt")
-    assert cli.main(["export", "--checkpoint", missing, "--onnx", str(out)]) == 2
-    assert "is not a file" in capsys.readouterr().err
 
 
 def test_export_cli_needs_an_output(tmp_path):

@@ -7,7 +7,7 @@ import os
 import sys
 import warnings
 from pathlib import Path
-from typing import Any, Sequence, Tuple, Union
+from typing import Any, Dict, Sequence, Tuple, Union
 
 from graspsel._optional import require
 
@@ -160,8 +160,13 @@ def check_onnx(
     segmenter: Any,
     path: PathLike,
     sizes: Sequence[Tuple[int, int]] = ((64, 64), (75, 61)),
-) -> float:
-    """Run the ONNX file through onnxruntime and return the largest difference to PyTorch.
+) -> Dict[str, float]:
+    """Run the ONNX file through onnxruntime and compare it with PyTorch.
+
+    Returns ``max_abs_diff`` (the largest absolute logit difference), ``max_abs_logit`` and
+    ``scaled_diff = max_abs_diff / max(1, max_abs_logit)``. Float32 rounding grows with the
+    size of the activations: an untrained ResNet-101 has logits near 100 and differences near
+    1e-3, which is float32 precision, not an export error; ``scaled_diff`` stays comparable.
 
     Args:
         segmenter: the ``graspsel.Segmenter`` that was exported.
@@ -175,6 +180,7 @@ def check_onnx(
     module = segmenter.module.eval()
     device = next(module.parameters()).device
     worst = 0.0
+    largest = 0.0
     for i, (height, width) in enumerate(sizes):
         rgb, depth = example_inputs(module, height, width, seed=i + 1)
         with torch.no_grad():
@@ -184,7 +190,12 @@ def check_onnx(
         if got.shape != expected.shape:
             raise ValueError(f"ONNX output has shape {got.shape}, PyTorch {expected.shape}")
         worst = max(worst, float(abs(got - expected).max()))
-    return worst
+        largest = max(largest, float(abs(expected).max()))
+    return {
+        "max_abs_diff": worst,
+        "max_abs_logit": largest,
+        "scaled_diff": worst / max(1.0, largest),
+    }
 
 
 def register(subparsers: Any) -> None:
@@ -212,7 +223,10 @@ def register(subparsers: Any) -> None:
         help="run the file through onnxruntime at two sizes and compare with PyTorch",
     )
     parser.add_argument(
-        "--tolerance", type=float, default=1e-4, help="largest difference --check accepts"
+        "--tolerance",
+        type=float,
+        default=1e-4,
+        help="largest difference --check accepts, relative to max(1, largest |logit|)",
     )
     parser.set_defaults(func=run)
 
@@ -231,9 +245,13 @@ def run(args: argparse.Namespace) -> int:
     path = export_onnx(segmenter, args.onnx, opset=args.opset)
     print(f"wrote {path}")
     if args.check:
-        diff = check_onnx(segmenter, path)
-        print(f"onnxruntime vs PyTorch: max |difference| = {diff:.3g}")
-        if not diff <= args.tolerance:
+        result = check_onnx(segmenter, path)
+        print(
+            f"onnxruntime vs PyTorch: max |difference| = {result['max_abs_diff']:.3g} "
+            f"(largest |logit| {result['max_abs_logit']:.3g}, "
+            f"scaled {result['scaled_diff']:.3g})"
+        )
+        if not result["scaled_diff"] <= args.tolerance:
             print(f"error: difference above the tolerance {args.tolerance:g}", file=sys.stderr)
             return 1
     return 0
