@@ -187,3 +187,15 @@ def test_fusion_stacking_shape():
     out = StackingFusion(4)(torch.randn(2, 4, 3, 5), torch.randn(2, 4, 3, 5))
     assert out.shape == (2, 4, 3, 5)
     assert math.isfinite(out.sum().item())
+
+
+def test_fusion_fp_nearly_flat_maps_are_not_stretched_to_full_range():
+    # A map spanning far less than eps would otherwise turn rounding noise into texture.
+    torch.manual_seed(3)
+    fp = FractalProcess(3)
+    x = (3.0 + 1e-5 * torch.randn(1, 3, 10, 10)).requires_grad_()
+    scaled = fp.rescale(x)
+    span = (x.amax(dim=(2, 3)) - x.amin(dim=(2, 3))).detach()
+    torch.testing.assert_close(scaled.detach().amax(dim=(2, 3)), span / fp.eps * 255.0)
+    fp.slope(scaled).sum().backward()
+    assert x.grad.abs().max() < 255.0 / fp.eps

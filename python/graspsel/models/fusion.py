@@ -81,13 +81,17 @@ class FractalProcess(nn.Module):
         value_range: the top of the rescaled range. 255 puts features on the scale of 8-bit
             intensities, where box-counting on images is defined and where the ``+ 1`` inside
             the logarithm matters only for the darkest pixels.
-        eps: the smallest max - min divided by, so that flat maps do not divide by zero.
+        eps: the smallest max - min divided by. FP's inputs are BatchNorm/ReLU features of
+            order 1, and a map spanning less than 1 % of that is all but flat: stretching it to
+            the full range would turn float rounding into "texture" and multiply gradients by
+            up to 255 / range. With ``eps = 1e-2`` the gain is at most 255 / eps, and a
+            constant map still becomes all zeros.
     """
 
     box_filters: Tensor
     slope_kernel: Tensor
 
-    def __init__(self, channels: int = 3, *, value_range: float = 255.0, eps: float = 1e-6):
+    def __init__(self, channels: int = 3, *, value_range: float = 255.0, eps: float = 1e-2):
         super().__init__()
         self.channels = channels
         self.value_range = value_range
