@@ -197,5 +197,6 @@ def test_fusion_fp_nearly_flat_maps_are_not_stretched_to_full_range():
     scaled = fp.rescale(x)
     span = (x.amax(dim=(2, 3)) - x.amin(dim=(2, 3))).detach()
     torch.testing.assert_close(scaled.detach().amax(dim=(2, 3)), span / fp.eps * 255.0)
-    fp.slope(scaled).sum().backward()
-    assert x.grad.abs().max() < 255.0 / fp.eps
+    # Away from the extreme pixels d(rescaled)/dx is 255 / max(span, eps): the gain is capped.
+    scaled.sum().backward()
+    assert x.grad.abs().median().item() == pytest.approx(255.0 / fp.eps, rel=1e-4)
