@@ -137,3 +137,15 @@ def test_fuzz_select_returns_grasps_or_raises_value_or_type_error(mask, depth, r
         assert np.isfinite(g.depth) and g.depth > 0
         if use_camera:
             assert np.isfinite(g.pose).all()
+
+
+def test_pathological_masks_finish():
+    # A lone inner pixel under a sea of outer pixels, and a checkerboard of the two: both are
+    # linear-time for the distance transform, where a search around each pixel is quadratic.
+    lone = np.ones((1500, 1500), np.uint8)
+    lone[-1, 0] = 2
+    depth = np.full(lone.shape, 1000, np.uint16)
+    grasps = graspsel.select(lone, depth, radius=2)
+    assert [g.side for g in grasps] == ["left", "right"]
+    checker = (np.indices((800, 800)).sum(axis=0) % 2 + 1).astype(np.uint8)
+    assert len(graspsel.select(checker, depth[:800, :800])) == 2
