@@ -43,9 +43,11 @@ def roughness(depth_m: np.ndarray) -> dict[str, float]:
         return {"mm": float("nan"), "mm_per_m2": float("nan")}
     r = np.abs(depth_m[full] - med[full]) * 1000.0
     z = depth_m[full]
+    smooth = r < 50.0
+    r, z = r[smooth], z[smooth]
     return {
-        "mm": float(np.median(r)),
-        "mm_per_m2": float(np.median(r / z**2)),
+        "mm": float(np.mean(r)),
+        "mm_per_m2": float(np.mean(r / z**2)),
         "median_depth_m": float(np.median(z)),
     }
 
