@@ -8,7 +8,10 @@ use std::time::Instant;
 fn main() {
     let (h, w) = (750usize, 750usize);
     let (cy, cx, rx, ry) = (240.0, 375.0, 120.0, 82.0);
-    let mask = Array2::from_shape_fn((h, w), |(r, c)| {
+    let raw = std::env::var("MASK")
+        .ok()
+        .map(|p| std::fs::read(p).expect("MASK file"));
+    let ring = |(r, c): (usize, usize)| {
         let e = (((c as f64 - cx) / rx).powi(2) + ((r as f64 - cy) / ry).powi(2)).sqrt();
         let d = (e - 1.0) * ry;
         if (0.0..34.0).contains(&d) {
@@ -18,7 +21,12 @@ fn main() {
         } else {
             3
         }
-    });
+    };
+    // MASK=path reads a raw 750x750 uint8 label image instead of drawing the ring.
+    let mask = match raw {
+        Some(bytes) => Array2::from_shape_vec((h, w), bytes).expect("750x750 bytes"),
+        None => Array2::from_shape_fn((h, w), ring),
+    };
     let n: usize = std::env::var("N")
         .ok()
         .and_then(|v| v.parse().ok())
@@ -34,7 +42,7 @@ fn main() {
     );
     let collar = collar.unwrap();
     let t = Instant::now();
-    let mut off = Vec::new();
+    let mut off = None;
     for _ in 0..n {
         off = outward_offsets(&collar);
     }
@@ -44,7 +52,7 @@ fn main() {
     );
     let t = Instant::now();
     for _ in 0..n {
-        std::hint::black_box(flatness_grid(&collar, &off, 3, 6, Flatness::Paper));
+        std::hint::black_box(flatness_grid(&collar, off.as_deref(), 3, 6, Flatness::Paper));
     }
     println!(
         "flatness {:.3} ms  (box {}x{}, outer {})",

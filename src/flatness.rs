@@ -2,12 +2,13 @@
 //!
 //! F only needs five window sums per pixel: the count of outer pixels M, Σc, Σs, Σa and Σa²
 //! with a = s·c, because (1/M) Σ (a − μ)² = Σa²/M − 2μ Σa/M + μ² for μ = mean(s)·mean(c).
-//! They come from summed-area tables, so every radius costs O(box), and the tables hold
-//! fixed-point integers: integer sums have no rounding, so a window's sum is as exact as its
-//! terms (~1e-16 each) however large the box, and no radius needs a separate code path.
+//! The sums are of fixed-point integers: integer sums have no rounding, so a window's sum is
+//! as exact as its terms (~1e-16 each) however large the box, and it does not matter how it
+//! is summed. Dense collars use summed-area tables (O(box) for any radius), sparse ones sum
+//! each window directly; both give the same bits.
 
 use crate::error::{Error, Result};
-use crate::mask::{Collar, OUTER};
+use crate::mask::Collar;
 use crate::nearest::Offset;
 
 /// Which flatness measure ranks the candidates. Lower is flatter for both.
@@ -53,7 +54,7 @@ struct Tables {
 }
 
 impl Tables {
-    fn new(h: usize, w: usize, value: impl Fn(usize) -> Option<[i64; PLANES]>) -> Self {
+    fn new(h: usize, w: usize, index: &[usize], values: &[[i64; PLANES]]) -> Self {
         let w1 = w + 1;
         let mut sum = vec![[0i64; PLANES]; (h + 1) * w1];
         for r in 0..h {
@@ -61,14 +62,14 @@ impl Tables {
             let above = &above[r * w1 + 1..];
             let below = &mut below[1..w1];
             let mut row = [0i64; PLANES];
-            for (c, (dst, up)) in below.iter_mut().zip(above).enumerate() {
-                if let Some(v) = value(r * w + c) {
-                    for k in 0..PLANES {
-                        row[k] = row[k].wrapping_add(v[k]);
+            for ((dst, up), &k) in below.iter_mut().zip(above).zip(&index[r * w..(r + 1) * w]) {
+                if k != NO_OUTER {
+                    for (s, v) in row.iter_mut().zip(&values[k]) {
+                        *s = s.wrapping_add(*v);
                     }
                 }
-                for k in 0..PLANES {
-                    dst[k] = up[k].wrapping_add(row[k]);
+                for p in 0..PLANES {
+                    dst[p] = up[p].wrapping_add(row[p]);
                 }
             }
         }
@@ -93,6 +94,31 @@ impl Tables {
     }
 }
 
+/// Marks a box pixel that is not an outer pixel in the index of [`flatness_grid`].
+const NO_OUTER: usize = usize::MAX;
+
+/// The five sums over rows r0..=r1 and columns c0..=c1, term by term (wrapping, like the
+/// tables, so both agree to the bit).
+fn direct_window(
+    w: usize,
+    index: &[usize],
+    values: &[[i64; PLANES]],
+    (r0, r1): (usize, usize),
+    (c0, c1): (usize, usize),
+) -> [i64; PLANES] {
+    let mut sum = [0i64; PLANES];
+    for r in r0..=r1 {
+        for &k in &index[r * w + c0..=r * w + c1] {
+            if k != NO_OUTER {
+                for (s, v) in sum.iter_mut().zip(&values[k]) {
+                    *s = s.wrapping_add(*v);
+                }
+            }
+        }
+    }
+    sum
+}
+
 /// Fixed-point fraction bits: as many as keep the largest possible window sum (every term at
 /// magnitude 1) below 2^62, at most 56 (an f64 has 53 significant bits, so more gain nothing).
 fn fixed_point_shift(radius: usize, h: usize, w: usize) -> i32 {
@@ -102,48 +128,88 @@ fn fixed_point_shift(radius: usize, h: usize, w: usize) -> i32 {
     (62 - bits).min(56)
 }
 
-/// F at every candidate outer pixel of the collar's box (row-major), `None` elsewhere.
+/// F of every outer pixel of the collar, in the order of `collar.outer`: `None` for pixels
+/// that are not candidates, and for all when `offsets` is `None` (no inner pixel, so no
+/// directions).
 ///
 /// A candidate is an outer pixel whose (2r+1)² window holds at least `min_neighbours` outer
 /// pixels other than itself.
 pub fn flatness_grid(
     collar: &Collar,
-    offsets: &[Option<Offset>],
+    offsets: Option<&[Offset]>,
     radius: usize,
     min_neighbours: usize,
     measure: Flatness,
 ) -> Vec<Option<f64>> {
+    let Some(offsets) = offsets else {
+        return vec![None; collar.n_outer];
+    };
     let (h, w) = (collar.height, collar.width);
-    let mut out = vec![None; h * w];
-    // Without inner pixels there are no directions, so no pixel has a flatness.
-    if w == 0 || collar.n_inner == 0 {
-        return out;
-    }
+    // Integer sums are exact, so summing each window term by term and taking differences of
+    // summed-area tables give identical results: pick whichever touches fewer pixels. Tables
+    // cost about five planes' worth of passes over the box, direct sums one add per outer
+    // neighbour of every outer pixel, which wins when the outer pixels are few or scattered
+    // over a large box (a segmentation with stray blobs).
+    let side = radius.saturating_mul(2).saturating_add(1);
+    let visits = collar
+        .n_outer
+        .saturating_mul(side.min(h).saturating_mul(side.min(w)));
+    flatness_with(
+        collar,
+        offsets,
+        radius,
+        min_neighbours,
+        measure,
+        visits > 2 * h * w,
+    )
+}
+
+/// [`flatness_grid`] with the summation chosen by the caller (`tables`), so that tests can
+/// check both give the same bits.
+fn flatness_with(
+    collar: &Collar,
+    offsets: &[Offset],
+    radius: usize,
+    min_neighbours: usize,
+    measure: Flatness,
+    tables: bool,
+) -> Vec<Option<f64>> {
+    let (h, w) = (collar.height, collar.width);
     let shift = fixed_point_shift(radius, h, w);
     let scale = (2.0f64).powi(shift);
     // Truncation (one instruction, unlike round's libm call) errs by < 2^-shift per term.
     let fixed = |x: f64| (x * scale) as i64;
-    let tables = Tables::new(h, w, |i| {
-        let (c, s) = offsets[i]?.unit();
-        let a = c * s;
-        Some([1, fixed(c), fixed(s), fixed(a), fixed(a * a)])
-    });
-    for r in 0..h {
-        let rows = (
-            r.saturating_sub(radius),
-            r.saturating_add(radius).min(h - 1),
-        );
-        for c in 0..w {
-            if collar.class[r * w + c] != OUTER {
-                continue;
-            }
+    let values: Vec<[i64; PLANES]> = offsets
+        .iter()
+        .map(|o| {
+            let (c, s) = o.unit();
+            let a = c * s;
+            [1, fixed(c), fixed(s), fixed(a), fixed(a * a)]
+        })
+        .collect();
+    // Box pixel -> position in `collar.outer`, for the window sums.
+    let mut index = vec![NO_OUTER; h * w];
+    for (k, &i) in collar.outer.iter().enumerate() {
+        index[i] = k;
+    }
+    let tables = tables.then(|| Tables::new(h, w, &index, &values));
+    (0..collar.n_outer)
+        .map(|k| {
+            let (r, c) = collar.outer_rc(k);
+            let rows = (
+                r.saturating_sub(radius),
+                r.saturating_add(radius).min(h - 1),
+            );
             let cols = (
                 c.saturating_sub(radius),
                 c.saturating_add(radius).min(w - 1),
             );
-            let [m, sc, ss, sa, sa2] = tables.window(rows, cols);
+            let [m, sc, ss, sa, sa2] = match &tables {
+                Some(t) => t.window(rows, cols),
+                None => direct_window(w, &index, &values, rows, cols),
+            };
             if ((m - 1) as u64) < min_neighbours as u64 {
-                continue;
+                return None;
             }
             let m = m as f64;
             let mean = |t: i64| t as f64 / scale / m;
@@ -156,15 +222,42 @@ pub fn flatness_grid(
                 }
             };
             // Both measures are ≥ 0; rounding can leave −1e-17 on a perfectly flat window.
-            out[r * w + c] = Some(f.max(0.0));
-        }
-    }
-    out
+            Some(f.max(0.0))
+        })
+        .collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nearest::outward_offsets;
+
+    #[test]
+    fn tables_and_direct_sums_give_the_same_bits() {
+        let mut state = 0x2545f4914f6cdd1du64;
+        for trial in 0..200 {
+            let (h, w) = (3 + trial % 29, 3 + (trial * 5) % 31);
+            let m = ndarray::Array2::from_shape_fn((h, w), |_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                [0u8, 1, 1, 2, 3][(state % 5) as usize]
+            });
+            let collar = Collar::from_labels(m.view(), 1, 2);
+            let Some(off) = outward_offsets(&collar) else {
+                continue;
+            };
+            for (radius, measure) in [
+                (0, Flatness::Paper),
+                (3, Flatness::Circular),
+                (9, Flatness::Paper),
+            ] {
+                let a = flatness_with(&collar, &off, radius, 1, measure, true);
+                let b = flatness_with(&collar, &off, radius, 1, measure, false);
+                assert_eq!(a, b, "trial {trial}, r = {radius}");
+            }
+        }
+    }
 
     #[test]
     fn fixed_point_sums_cannot_overflow_for_any_radius() {

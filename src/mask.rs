@@ -20,6 +20,10 @@ pub struct Collar {
     pub width: usize,
     /// Row-major over the box: [`OUTER`], [`INNER`] or [`OTHER`].
     pub class: Vec<u8>,
+    /// Box indices of the outer pixels in row-major order. Per-pixel results of the later
+    /// steps are lists aligned with this one, so no step allocates per box pixel what only
+    /// outer pixels need (a segmentation with stray blobs has a box as large as the image).
+    pub outer: Vec<usize>,
     pub n_outer: usize,
     pub n_inner: usize,
     /// Mean (u, v) of outer and inner pixels in image coordinates; `None` when both are empty.
@@ -68,6 +72,7 @@ impl Collar {
                 height: 0,
                 width: 0,
                 class: Vec::new(),
+                outer: Vec::new(),
                 n_outer: 0,
                 n_inner: 0,
                 centre: None,
@@ -78,7 +83,8 @@ impl Collar {
         let height = r_hi - r_lo + 1;
         let width = c_hi - c_lo + 1;
         let mut class = vec![OTHER; height * width];
-        let (mut n_outer, mut n_inner) = (0usize, 0usize);
+        let mut outer_list = Vec::new();
+        let mut n_inner = 0usize;
         let (mut sum_u, mut sum_v) = (0u64, 0u64);
         for r in 0..height {
             let row = mask.row(r_lo + r);
@@ -86,7 +92,7 @@ impl Collar {
             for (c, slot) in dst.iter_mut().enumerate() {
                 let value = row[c_lo + c];
                 let k = if value == outer {
-                    n_outer += 1;
+                    outer_list.push(r * width + c);
                     OUTER
                 } else if value == inner {
                     n_inner += 1;
@@ -99,6 +105,7 @@ impl Collar {
                 sum_v += (r_lo + r) as u64;
             }
         }
+        let n_outer = outer_list.len();
         let n = (n_outer + n_inner) as f64;
         Collar {
             row0: r_lo,
@@ -106,6 +113,7 @@ impl Collar {
             height,
             width,
             class,
+            outer: outer_list,
             n_outer,
             n_inner,
             centre: Some((sum_u as f64 / n, sum_v as f64 / n)),
@@ -115,5 +123,12 @@ impl Collar {
     #[inline]
     pub fn at(&self, r: usize, c: usize) -> u8 {
         self.class[r * self.width + c]
+    }
+
+    /// (row, column) in the box of the k-th outer pixel.
+    #[inline]
+    pub fn outer_rc(&self, k: usize) -> (usize, usize) {
+        let i = self.outer[k];
+        (i / self.width, i % self.width)
     }
 }

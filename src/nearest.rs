@@ -10,7 +10,7 @@
 
 use rayon::prelude::*;
 
-use crate::mask::{Collar, INNER, OUTER};
+use crate::mask::{Collar, INNER};
 
 /// Outward offset `(du, dv) = p − q(p)` from the nearest inner pixel q to an outer pixel p.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -34,83 +34,76 @@ impl Offset {
 const PARALLEL_MIN_OUTER: usize = 8192;
 
 /// Per pixel of the box: the vertical distance g to the nearest inner pixel of its column and
-/// that pixel's row (`i64::MAX` where the column has none, so such a column loses every tie).
+/// that pixel's row (`i32::MAX` where the column has none, so such a column loses every tie).
 struct Columns {
-    g: Vec<i64>,
-    row: Vec<i64>,
-    /// Larger than any real distance on the box, small enough that its square cannot overflow.
-    inf: i64,
+    g: Vec<i32>,
+    row: Vec<i32>,
 }
 
 impl Columns {
     fn new(collar: &Collar) -> Self {
         let (h, w) = (collar.height, collar.width);
-        let inf = (h + w) as i64;
-        // Distance to the nearest inner pixel at or above, then at or below; row by row, so
-        // that memory streams and the loops vectorise over columns.
+        // Larger than any real distance on the box; its square fits easily in an i64.
+        let inf = (h + w) as i32;
+        // Distance to the nearest inner pixel at or above, then at or below; whole rows at a
+        // time with selects rather than branches, so the loops vectorise over columns.
         let mut up = vec![inf; h * w];
         for r in 0..h {
-            for c in 0..w {
-                let i = r * w + c;
-                up[i] = if collar.class[i] == INNER {
-                    0
-                } else if r > 0 {
-                    (up[i - w] + 1).min(inf)
-                } else {
-                    inf
-                };
-            }
-        }
-        let mut g = vec![inf; h * w];
-        let mut row = vec![i64::MAX; h * w];
-        let mut down = vec![inf; w];
-        for r in (0..h).rev() {
-            for (c, down) in down.iter_mut().enumerate() {
-                let i = r * w + c;
-                *down = if collar.class[i] == INNER {
-                    0
-                } else {
-                    (*down + 1).min(inf)
-                };
-                let (u, d) = (up[i], *down);
-                // The upper one wins a tie: it has the smaller row.
-                if u <= d && u < inf {
-                    g[i] = u;
-                    row[i] = r as i64 - u;
-                } else if d < inf {
-                    g[i] = d;
-                    row[i] = r as i64 + d;
+            let class = &collar.class[r * w..(r + 1) * w];
+            let (prev, cur) = up.split_at_mut(r * w);
+            let cur = &mut cur[..w];
+            if r == 0 {
+                for (u, &k) in cur.iter_mut().zip(class) {
+                    *u = if k == INNER { 0 } else { inf };
+                }
+            } else {
+                let prev = &prev[(r - 1) * w..];
+                for ((u, &k), &p) in cur.iter_mut().zip(class).zip(prev) {
+                    *u = if k == INNER { 0 } else { (p + 1).min(inf) };
                 }
             }
         }
-        Columns { g, row, inf }
+        let mut g = vec![inf; h * w];
+        let mut row = vec![i32::MAX; h * w];
+        let mut down = vec![inf; w];
+        for r in (0..h).rev() {
+            let span = r * w..(r + 1) * w;
+            let class = &collar.class[span.clone()];
+            let ups = &up[span.clone()];
+            let (gs, rows) = (&mut g[span.clone()], &mut row[span]);
+            let ri = r as i32;
+            for ((((d, &k), &u), gi), ri_out) in
+                down.iter_mut().zip(class).zip(ups).zip(gs).zip(rows)
+            {
+                *d = if k == INNER { 0 } else { (*d + 1).min(inf) };
+                // The upper one wins a tie: it has the smaller row.
+                let take_up = u <= *d;
+                let best = if take_up { u } else { *d };
+                *gi = best;
+                *ri_out = if best >= inf {
+                    i32::MAX
+                } else if take_up {
+                    ri - u
+                } else {
+                    ri + *d
+                };
+            }
+        }
+        Columns { g, row }
     }
 }
 
-/// The nearest inner pixel (row, column) of every outer pixel in box row `r`, written into
-/// `dst` as offsets. `s` and `t` are scratch of the row's width.
-fn nearest_in_row(
-    collar: &Collar,
-    cols: &Columns,
-    r: usize,
-    dst: &mut [Option<Offset>],
-    s: &mut [i64],
-    t: &mut [i64],
-) {
-    let w = collar.width;
-    let class = &collar.class[r * w..(r + 1) * w];
-    if !class.contains(&OUTER) {
-        return;
-    }
-    let g = &cols.g[r * w..(r + 1) * w];
-    let frow = &cols.row[r * w..(r + 1) * w];
+/// The lower envelope of one box row: segment k covers columns `t[k]..t[k + 1]` and is won by
+/// column `s[k]`, in the (d², row, column) order.
+fn envelope(g: &[i32], frow: &[i32], s: &mut Vec<i64>, t: &mut Vec<i64>) {
+    let w = g.len() as i64;
     let key = |x: i64, i: i64| {
-        let gi = g[i as usize];
+        let gi = i64::from(g[i as usize]);
         ((x - i) * (x - i) + gi * gi, frow[i as usize], i)
     };
-    // First x at which parabola u (u > i) beats parabola i in the (d², row, column) order.
+    // First x at which parabola u (u > i) beats parabola i.
     let start = |i: i64, u: i64| {
-        let (gi, gu) = (g[i as usize], g[u as usize]);
+        let (gi, gu) = (i64::from(g[i as usize]), i64::from(g[u as usize]));
         let (n, d) = (u * u - i * i + gu * gu - gi * gi, 2 * (u - i));
         // floor(n / d) through f64: n and d are exact (< 2^53) and a non-integer quotient is
         // at least 1/d from the next integer, far more than the division's rounding; an f64
@@ -119,110 +112,131 @@ fn nearest_in_row(
         if q * d > n {
             q -= 1;
         }
-        let tie_at_q = q * d == n;
         // At an integer intersection the values tie; u takes it only with the smaller row
         // (equal rows leave it to i, the smaller column).
-        if tie_at_q && frow[u as usize] < frow[i as usize] {
+        if q * d == n && frow[u as usize] < frow[i as usize] {
             q
         } else {
             q + 1
         }
     };
-    let wi = w as i64;
-    let mut q: usize = 0;
-    s[0] = 0;
-    t[0] = 0;
-    for u in 1..wi {
+    s.clear();
+    t.clear();
+    s.push(0);
+    t.push(0);
+    for u in 1..w {
         loop {
+            let q = s.len() - 1;
             if key(t[q], u) < key(t[q], s[q]) {
                 if q == 0 {
                     s[0] = u;
-                    t[0] = 0;
                     break;
                 }
-                q -= 1;
+                s.pop();
+                t.pop();
                 continue;
             }
             let x = start(s[q], u);
-            if x < wi {
-                q += 1;
-                s[q] = u;
-                t[q] = x;
+            if x < w {
+                s.push(u);
+                t.push(x);
             }
             break;
         }
     }
-    for x in (0..wi).rev() {
-        if class[x as usize] == OUTER {
-            let i = s[q];
-            debug_assert!(
-                g[i as usize] < cols.inf,
-                "every row of the box sees an inner pixel"
-            );
-            dst[x as usize] = Some(Offset {
-                du: (x - i) as i32,
-                dv: (r as i64 - frow[i as usize]) as i32,
-            });
-        }
-        if q > 0 && x == t[q] {
-            q -= 1;
-        }
-    }
 }
 
-/// For every outer pixel of the collar, the offset to its nearest inner pixel under the
-/// (squared distance, row, column) tie-break. Entries for other pixels, and for all pixels when
-/// the collar has no inner pixel, are `None`. Row-major over the collar's box.
-pub fn outward_offsets(collar: &Collar) -> Vec<Option<Offset>> {
-    let (h, w) = (collar.height, collar.width);
-    let mut out = vec![None; h * w];
-    if collar.n_inner == 0 || collar.n_outer == 0 {
-        return out;
+/// Offsets of the outer pixels `ks` (indices into `collar.outer`, all in box row `r`, in
+/// increasing column order) to their nearest inner pixels.
+fn nearest_in_row(
+    collar: &Collar,
+    cols: &Columns,
+    r: usize,
+    ks: std::ops::Range<usize>,
+) -> Vec<Offset> {
+    let w = collar.width;
+    let g = &cols.g[r * w..(r + 1) * w];
+    let frow = &cols.row[r * w..(r + 1) * w];
+    let (mut s, mut t) = (Vec::new(), Vec::new());
+    envelope(g, frow, &mut s, &mut t);
+    let mut seg = 0;
+    ks.map(|k| {
+        let x = (collar.outer[k] - r * w) as i64;
+        while seg + 1 < t.len() && t[seg + 1] <= x {
+            seg += 1;
+        }
+        let i = s[seg];
+        Offset {
+            du: (x - i) as i32,
+            dv: (r as i64 - i64::from(frow[i as usize])) as i32,
+        }
+    })
+    .collect()
+}
+
+/// For every outer pixel of the collar (in the order of `collar.outer`), the offset to its
+/// nearest inner pixel under the (squared distance, row, column) tie-break; `None` when the
+/// collar has no inner pixel.
+pub fn outward_offsets(collar: &Collar) -> Option<Vec<Offset>> {
+    if collar.n_inner == 0 {
+        return None;
+    }
+    if collar.n_outer == 0 {
+        return Some(Vec::new());
     }
     let cols = Columns::new(collar);
-    if collar.n_outer >= PARALLEL_MIN_OUTER {
-        out.par_chunks_mut(w).enumerate().for_each_init(
-            || (vec![0i64; w], vec![0i64; w]),
-            |(s, t), (r, dst)| nearest_in_row(collar, &cols, r, dst, s, t),
-        );
-    } else {
-        let (mut s, mut t) = (vec![0i64; w], vec![0i64; w]);
-        for (r, dst) in out.chunks_mut(w).enumerate() {
-            nearest_in_row(collar, &cols, r, dst, &mut s, &mut t);
+    // Runs of outer pixels that share a box row: one envelope each.
+    let w = collar.width;
+    let mut runs = Vec::new();
+    let mut begin = 0;
+    for k in 1..=collar.n_outer {
+        if k == collar.n_outer || collar.outer[k] / w != collar.outer[begin] / w {
+            runs.push((collar.outer[begin] / w, begin..k));
+            begin = k;
         }
     }
-    out
+    let per_row =
+        |(r, ks): &(usize, std::ops::Range<usize>)| nearest_in_row(collar, &cols, *r, ks.clone());
+    let rows: Vec<Vec<Offset>> = if collar.n_outer >= PARALLEL_MIN_OUTER {
+        runs.par_iter().map(per_row).collect()
+    } else {
+        runs.iter().map(per_row).collect()
+    };
+    Some(rows.concat())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::mask::OUTER;
     use ndarray::Array2;
 
     /// All pairs: the smallest (d², row, column) inner pixel of every outer pixel.
-    fn brute(collar: &Collar) -> Vec<Option<Offset>> {
+    fn brute(collar: &Collar) -> Option<Vec<Offset>> {
         let (h, w) = (collar.height, collar.width);
         let inner: Vec<(usize, usize)> = (0..h * w)
             .filter(|&i| collar.class[i] == INNER)
             .map(|i| (i / w, i % w))
             .collect();
-        (0..h * w)
+        if inner.is_empty() {
+            return None;
+        }
+        let offsets = (0..h * w)
+            .filter(|&i| collar.class[i] == OUTER)
             .map(|i| {
                 let (r, c) = (i / w, i % w);
-                if collar.class[i] != OUTER || inner.is_empty() {
-                    return None;
-                }
                 let (_, qr, qc) = inner
                     .iter()
                     .map(|&(a, b)| (r.abs_diff(a).pow(2) + c.abs_diff(b).pow(2), a, b))
                     .min()
                     .unwrap();
-                Some(Offset {
+                Offset {
                     du: c as i32 - qc as i32,
                     dv: r as i32 - qr as i32,
-                })
+                }
             })
-            .collect()
+            .collect();
+        Some(offsets)
     }
 
     #[test]
@@ -266,9 +280,10 @@ mod tests {
         for (r, c) in [(0, 2), (2, 0), (2, 4), (4, 2)] {
             m[[r, c]] = 2;
         }
+        // The only outer pixel is the first (and only) entry of the list.
         let at = |m: &Array2<u8>| {
             let collar = Collar::from_labels(m.view(), 1, 2);
-            outward_offsets(&collar)[(2 - collar.row0) * collar.width + (2 - collar.col0)].unwrap()
+            outward_offsets(&collar).unwrap()[0]
         };
         assert_eq!(
             at(&m),
@@ -295,8 +310,8 @@ mod tests {
         let mut m = Array2::<u8>::from_elem((400, 500), 1);
         m[[399, 0]] = 2;
         let collar = Collar::from_labels(m.view(), 1, 2);
-        let off = outward_offsets(&collar);
-        assert_eq!(off[0], Some(Offset { du: 0, dv: -399 }));
-        assert_eq!(off[499], Some(Offset { du: 499, dv: -399 }));
+        let off = outward_offsets(&collar).unwrap();
+        assert_eq!(off[0], Offset { du: 0, dv: -399 });
+        assert_eq!(off[499], Offset { du: 499, dv: -399 });
     }
 }

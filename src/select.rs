@@ -113,7 +113,10 @@ fn check_depth_shape<M, D>(mask: &ArrayView2<'_, M>, depth: &ArrayView2<'_, D>) 
     Ok(())
 }
 
-/// F on the collar's box, from the mask alone.
+/// The collar, its outward offsets and F, all from the mask alone; offsets and F are lists
+/// aligned with `collar.outer`.
+type CollarFlatness = (Collar, Option<Vec<Offset>>, Vec<Option<f64>>);
+
 fn collar_flatness<M: Copy + PartialEq>(
     mask: ArrayView2<'_, M>,
     outer: M,
@@ -121,10 +124,10 @@ fn collar_flatness<M: Copy + PartialEq>(
     radius: usize,
     min_neighbours: usize,
     measure: Flatness,
-) -> (Collar, Vec<Option<Offset>>, Vec<Option<f64>>) {
+) -> CollarFlatness {
     let collar = Collar::from_labels(mask, outer, inner);
     let offsets = outward_offsets(&collar);
-    let f = flatness_grid(&collar, &offsets, radius, min_neighbours, measure);
+    let f = flatness_grid(&collar, offsets.as_deref(), radius, min_neighbours, measure);
     (collar, offsets, f)
 }
 
@@ -140,11 +143,10 @@ pub fn flatness_map<M: Copy + PartialEq>(
     let mut out = Array2::from_elem(mask.dim(), f64::NAN);
     let min_n = min_neighbours.unwrap_or(2 * radius);
     let (collar, _, f) = collar_flatness(mask, outer, inner, radius, min_n, measure);
-    for r in 0..collar.height {
-        for c in 0..collar.width {
-            if let Some(v) = f[r * collar.width + c] {
-                out[[collar.row0 + r, collar.col0 + c]] = v;
-            }
+    for (k, v) in f.iter().enumerate() {
+        if let Some(v) = v {
+            let (r, c) = collar.outer_rc(k);
+            out[[collar.row0 + r, collar.col0 + c]] = *v;
         }
     }
     out
@@ -177,18 +179,15 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
         left: SideStats::default(),
         right: SideStats::default(),
     };
-    let Some((centre_u, _)) = collar.centre else {
+    let (Some((centre_u, _)), Some(offsets)) = (collar.centre, offsets) else {
         return Ok(selection);
     };
-    if collar.n_outer == 0 || collar.n_inner == 0 {
-        return Ok(selection);
-    }
-    // Best (quantised F, raw F, box index, depth) per side; row-major order makes the first
-    // of equal keys the one with the smallest (row, column).
+    // Best (quantised F, raw F, outer index, depth) per side; `collar.outer` is in row-major
+    // order, so the first of equal keys is the one with the smallest (row, column).
     let mut best: [Option<(i64, f64, usize, f64)>; 2] = [None, None];
-    for (i, value) in f.iter().enumerate() {
+    for (k, value) in f.iter().enumerate() {
         let Some(fv) = *value else { continue };
-        let (r, c) = (i / collar.width, i % collar.width);
+        let (r, c) = collar.outer_rc(k);
         let (u, v) = (collar.col0 + c, collar.row0 + r);
         let side = usize::from((u as f64) >= centre_u);
         let stats = if side == 0 {
@@ -203,18 +202,16 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
         stats.candidates += 1;
         let key = (fv / FLATNESS_RESOLUTION).round() as i64;
         if best[side].is_none_or(|b| key < b.0) {
-            best[side] = Some((key, fv, i, z));
+            best[side] = Some((key, fv, k, z));
         }
     }
     for (side, choice) in [Side::Left, Side::Right].into_iter().zip(best) {
-        let Some((_, fv, i, z)) = choice else {
+        let Some((_, fv, k, z)) = choice else {
             continue;
         };
-        let (r, c) = (i / collar.width, i % collar.width);
+        let (r, c) = collar.outer_rc(k);
         let (u, v) = (collar.col0 + c, collar.row0 + r);
-        let (k_cos, k_sin) = offsets[i]
-            .expect("a candidate is an outer pixel, which has an offset")
-            .unit();
+        let (k_cos, k_sin) = offsets[k].unit();
         let pose = camera.map(|(cam, t)| grasp_pose(cam, t, u as f64, v as f64, z, k_cos, k_sin));
         selection.grasps.push(PixelGrasp {
             side,
