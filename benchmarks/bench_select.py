@@ -28,27 +28,32 @@ from benchmarks.baselines import numpy_select
 
 
 def shapes(size: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Three collar masks of different character, with Kinect-like depth."""
+    """Collar masks of different character at size x size, with Kinect-like depth.
+
+    Three synthetic hanging garments (exact labels of `graspsel.synth` scenes), the same first
+    scene with segmentation-like errors (ragged edges, spurious blobs all over the image, which
+    stretch the collar's box to the whole image), and a large drawn ring (a collar filling a
+    third of the image, the box-heavy case).
+    """
     from graspsel.examples import collar_example
+    from graspsel.synth import generate_scene
 
     out = {}
-    s = collar_example((size, size), tilt_deg=12.0)
-    out["tilted_ring"] = (s.mask, s.depth)
-    s = collar_example((size, size), tilt_deg=-35.0, seed=1)
-    out["steep_ring"] = (s.mask, s.depth)
-    # A segmentation-like collar: the ring with a ragged boundary and spurious blobs, as a
-    # network's output looks, which exercises the neighbour filter and ties.
+    for seed in (0, 1, 2):
+        scene = generate_scene(seed, size=(size, size))
+        out[f"synth_seed{seed}"] = (scene.label, scene.depth)
     rng = np.random.default_rng(7)
-    s = collar_example((size, size), tilt_deg=5.0, seed=2)
-    mask = s.mask.copy()
+    mask, depth = out["synth_seed0"]
+    mask = mask.copy()
     collar = (mask == 1) | (mask == 2)
-    noise = rng.random(mask.shape)
-    ragged = collar & (noise < 0.08)
+    ragged = collar & (rng.random(mask.shape) < 0.08)
     mask[ragged] = np.where(mask[ragged] == 1, 2, 1)
     for _ in range(40):
         r, c = rng.integers(0, size - 8, 2)
         mask[r:r + rng.integers(1, 6), c:c + rng.integers(1, 6)] = rng.integers(1, 3)
-    out["noisy_segmentation"] = (mask, s.depth)
+    out["synth_seed0_noisy"] = (mask, depth)
+    ring = collar_example((size, size), tilt_deg=12.0)
+    out["large_ring"] = (ring.mask, ring.depth)
     return out
 
 
@@ -92,6 +97,7 @@ def main() -> None:
     single = graspsel_in_subprocess(args.size, args.repeats, threads=1)
     multi = graspsel_in_subprocess(args.size, args.repeats, threads=None)
     results = {}
+    # Scenes are generated once per process; this one also times the baseline.
     for name, (mask, depth) in shapes(args.size).items():
         base = median_seconds(lambda m=mask, d=depth: numpy_select.select_pixels(m, d),
                               args.baseline_repeats)

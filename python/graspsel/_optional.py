@@ -12,6 +12,7 @@ _EXTRA = {
     "cv2": "full",
     "tqdm": "full",
     "yaml": "full",
+    "scipy": "full",
     "onnx": "onnx",
     "onnxruntime": "onnx",
 }
