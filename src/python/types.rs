@@ -577,22 +577,19 @@ pub fn select(
     min_neighbours: Option<&Bound<'_, PyAny>>,
     flatness: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<Vec<PyGrasp>> {
-    let opts = options(RawOptions {
+    let report = select_report(
+        mask,
+        depth,
         camera,
-        t_base_camera: T_base_camera,
+        T_base_camera,
         depth_scale,
         outer_label,
         inner_label,
         radius,
         min_neighbours,
         flatness,
-    })?;
-    let sel = run_select(mask, depth, &opts)?;
-    Ok(sel
-        .grasps
-        .into_iter()
-        .map(|inner| PyGrasp { inner })
-        .collect())
+    )?;
+    Ok(report.grasps())
 }
 
 /// Like `select`, returning a `Selection` with the grasps, the collar's centre and per-side
