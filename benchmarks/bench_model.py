@@ -57,8 +57,15 @@ def parse_args(argv: List[str] | None = None) -> argparse.Namespace:
         choices=list(models.BACKBONES),
     )
     parser.add_argument("--models", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
-    parser.add_argument("--repeats", type=int, default=5, help="timed rounds")
-    parser.add_argument("--warmup", type=int, default=1, help="untimed rounds first")
+    parser.add_argument(
+        "--repeats", type=int, default=None, help="timed rounds (default 5 on CPU, 50 on GPU)"
+    )
+    parser.add_argument(
+        "--warmup",
+        type=int,
+        default=None,
+        help="untimed rounds first (default 1 on CPU, 10 on GPU, where cuDNN autotunes)",
+    )
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     parser.add_argument(
         "--channels-last",
@@ -175,6 +182,11 @@ def bench_backbone(args: argparse.Namespace, backbone: str, device: torch.device
 def main(argv: List[str] | None = None) -> int:
     args = parse_args(argv)
     device = torch.device(args.device)
+    gpu = device.type == "cuda"
+    if args.repeats is None:
+        args.repeats = 50 if gpu else 5
+    if args.warmup is None:
+        args.warmup = 10 if gpu else 1
     if device.type == "cuda":
         if not torch.cuda.is_available():
             print(json.dumps({"error": "CUDA requested but not available"}))
