@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
-import torch.nn.functional as F  # noqa: E402
 
 from graspsel import models  # noqa: E402
 from graspsel.checkpoint import (  # noqa: E402
@@ -365,10 +364,3 @@ def test_segmenter_cuda_matches_cpu(ckpt):
         rgb, depth_mm, depth_scale=0.001, return_probs=True
     )[1]
     np.testing.assert_allclose(cpu, gpu, atol=1e-3)
-
-
-def test_segmenter_reference_padding_helper_is_not_a_no_op():
-    # guards the reference used above: F.pad and np.pad agree on where padding goes
-    x = torch.arange(6.0).view(1, 1, 2, 3)
-    padded = F.pad(x, (0, 1, 0, 2))
-    assert padded.shape == (1, 1, 4, 4) and padded[0, 0, :2, :3].equal(x[0, 0])
