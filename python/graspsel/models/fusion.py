@@ -109,7 +109,10 @@ class FractalProcess(nn.Module):
         self.bn = nn.BatchNorm2d(channels)
 
     def rescale(self, x: Tensor) -> Tensor:
-        """Map every (sample, channel) of ``x`` linearly onto ``[0, value_range]``."""
+        """Map every (sample, channel) of ``x`` linearly onto ``[0, value_range]``.
+
+        A map spanning less than ``eps`` is stretched by ``value_range / eps`` only.
+        """
         flat = x.flatten(2)
         low = flat.amin(dim=2, keepdim=True).unsqueeze(-1)
         high = flat.amax(dim=2, keepdim=True).unsqueeze(-1)
