@@ -66,3 +66,15 @@ def test_wheel_works_in_a_fresh_venv_without_rust_or_torch(wheel, tmp_path):
                               timeout=300)
     assert help_run.returncode == 0, help_run.stderr
     assert "select" in help_run.stdout
+    # Commands that need the heavy extras say which one to install, without a traceback.
+    for argv in (["demo", "--out", str(tmp_path / "demo")],
+                 ["export", "--checkpoint", "c.pt", "--onnx", "m.onnx"],
+                 ["synth", "--out", str(tmp_path / "synth"), "--count", "1"],
+                 ["select", "--mask", "m.png", "--depth", "d.png"]):
+        (tmp_path / "m.png").write_bytes(b"not read")
+        (tmp_path / "d.png").write_bytes(b"not read")
+        run = subprocess.run([str(cli), *argv], capture_output=True, text=True, env=env,
+                             cwd=tmp_path, timeout=300)
+        assert run.returncode == 2, (argv, run.stderr)
+        assert "pip install 'graspsel[full]'" in run.stderr, (argv, run.stderr)
+        assert "Traceback" not in run.stderr

@@ -22,6 +22,17 @@ class MissingDependencyError(ImportError):
     """An optional dependency is not installed; the message names the extra that brings it."""
 
 
+def extra_for(module: str) -> str | None:
+    """The extra that brings ``module`` (an import name, dotted or not), or None if none does."""
+    return _EXTRA.get(module.split(".")[0])
+
+
+def missing_message(module: str) -> str:
+    extra = extra_for(module) or "full"
+    return (f"this needs the optional dependency {module!r}; install it with "
+            f"`pip install 'graspsel[{extra}]'`")
+
+
 def require(module: str) -> ModuleType:
     """Import ``module`` or raise :class:`MissingDependencyError` naming the extra to install.
 
@@ -31,8 +42,4 @@ def require(module: str) -> ModuleType:
     try:
         return importlib.import_module(module)
     except ImportError as exc:
-        extra = _EXTRA.get(module.split(".")[0], "full")
-        raise MissingDependencyError(
-            f"this needs the optional dependency {module!r}; install it with "
-            f"`pip install 'graspsel[{extra}]'`"
-        ) from exc
+        raise MissingDependencyError(missing_message(module)) from exc

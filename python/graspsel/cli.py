@@ -7,7 +7,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from graspsel._optional import MissingDependencyError
+from graspsel._optional import MissingDependencyError, extra_for, missing_message
 
 # name -> module that defines `register(subparsers)`. Each module sets `func` on its parser
 # and imports heavy dependencies (torch, cv2) only inside that function, so that
@@ -45,6 +45,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except MissingDependencyError as exc:
         print(f"graspsel {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:
+        # A plain `import torch` deep inside a command: still say which extra brings it.
+        if exc.name is None or extra_for(exc.name) is None:
+            raise
+        print(f"graspsel {args.command}: {missing_message(exc.name)}", file=sys.stderr)
         return 2
     except (ValueError, TypeError, FileNotFoundError) as exc:
         print(f"graspsel {args.command}: error: {exc}", file=sys.stderr)
