@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -73,19 +75,33 @@ def read_camera(path: str | Path) -> tuple[Camera, np.ndarray | None, float | No
     )
 
 
-def write_json(path: str | Path, obj: Any) -> Path:
-    """Writes JSON atomically: a reader sees the old file or the new one, never half of one."""
+@contextmanager
+def atomic_write(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
+    """Open a temporary file beside ``path`` and move it over ``path`` once the block ends
+    without an error (flushed and fsynced first), so that a reader, or a run interrupted
+    mid-write, sees the old file or the whole new one, never part of one.
+
+    Args:
+        path: the file to write.
+        mode: ``"wb"`` or ``"w"``.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2)
-            f.write("\n")
+        with os.fdopen(fd, mode) as f:
+            yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return path
+
+
+def write_json(path: str | Path, obj: Any) -> Path:
+    """Writes JSON atomically (see :func:`atomic_write`)."""
+    with atomic_write(path, "w") as f:
+        json.dump(obj, f, indent=2)
+        f.write("\n")
+    return Path(path)

@@ -4,8 +4,6 @@ deterministic, resumable, atomic, optionally in several processes."""
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -14,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from graspsel._optional import require
+from graspsel.io import atomic_write
 from graspsel.synth.scene import GENERATOR_VERSION, Scene, generate_scene
 
 # The paper's split: 150 training and 200 test frames out of 350.
@@ -30,14 +29,8 @@ def scene_name(index: int) -> str:
 
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path) as f:
+        f.write(data)
 
 
 def _png(image: np.ndarray) -> bytes:
