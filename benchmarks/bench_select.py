@@ -74,6 +74,30 @@ def time_graspsel(size: int, repeats: int) -> dict[str, float]:
             for name, (m, d) in shapes(size).items()}
 
 
+def thread_scaling(mask: np.ndarray, depth: np.ndarray, calls: int) -> dict[str, float]:
+    """Wall time of `calls` selects run one after another and split over one Python thread per
+    core: with the GIL released while the core runs, the threads overlap. Use a collar below
+    the size at which the core itself goes parallel, so only the Python threads overlap."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import graspsel
+
+    one = lambda _=None: graspsel.select(mask, depth)  # noqa: E731
+    one()
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        one()
+    serial = time.perf_counter() - t0
+    workers = os.cpu_count() or 1
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(one, range(workers)))
+        t0 = time.perf_counter()
+        list(pool.map(one, range(calls)))
+        threaded = time.perf_counter() - t0
+    return {"python_threads": workers, "serial_s": round(serial, 4),
+            "threaded_s": round(threaded, 4), "speedup": round(serial / threaded, 2)}
+
+
 def graspsel_in_subprocess(size: int, repeats: int, threads: int | None) -> dict[str, float]:
     env = dict(os.environ)
     if threads is not None:
@@ -98,7 +122,8 @@ def main() -> None:
     multi = graspsel_in_subprocess(args.size, args.repeats, threads=None)
     results = {}
     # Scenes are generated once per process; this one also times the baseline.
-    for name, (mask, depth) in shapes(args.size).items():
+    masks = shapes(args.size)
+    for name, (mask, depth) in masks.items():
         base = median_seconds(lambda m=mask, d=depth: numpy_select.select_pixels(m, d),
                               args.baseline_repeats)
         ours = [(g.side, *g.pixel) for g in graspsel.select(mask, depth)]
@@ -113,8 +138,10 @@ def main() -> None:
             "speedup_all_cores": round(base / multi[name], 1),
             "same_pixels": ours == theirs,
         }
+    mask, depth = masks["synth_seed0"]
     print(json.dumps({
         "benchmark": "select",
+        "gil_released": thread_scaling(mask, depth, calls=4 * args.repeats),
         "size": [args.size, args.size],
         "repeats": args.repeats,
         "baseline_repeats": args.baseline_repeats,
