@@ -52,7 +52,13 @@ fn main() {
     );
     let t = Instant::now();
     for _ in 0..n {
-        std::hint::black_box(flatness_grid(&collar, off.as_deref(), 3, 6, Flatness::Paper));
+        std::hint::black_box(flatness_grid(
+            &collar,
+            off.as_deref(),
+            3,
+            6,
+            Flatness::Paper,
+        ));
     }
     println!(
         "flatness {:.3} ms  (box {}x{}, outer {})",
