@@ -26,6 +26,7 @@ demo: dev
 	.venv/bin/graspsel demo --out out/demo
 
 lint: $(VENV)
+	cargo fmt --check
 	cargo clippy --all-targets --features python -- -D warnings
 	cargo clippy --all-targets -- -D warnings
 	.venv/bin/ruff check python tests benchmarks $(wildcard training)
