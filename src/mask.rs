@@ -120,11 +120,6 @@ impl Collar {
         }
     }
 
-    #[inline]
-    pub fn at(&self, r: usize, c: usize) -> u8 {
-        self.class[r * self.width + c]
-    }
-
     /// (row, column) in the box of the k-th outer pixel.
     #[inline]
     pub fn outer_rc(&self, k: usize) -> (usize, usize) {
