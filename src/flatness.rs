@@ -54,7 +54,7 @@ struct Tables {
 }
 
 impl Tables {
-    fn new(h: usize, w: usize, index: &[usize], values: &[[i64; PLANES]]) -> Self {
+    fn new(h: usize, w: usize, index: &[u32], values: &[[i64; PLANES]]) -> Self {
         let w1 = w + 1;
         let mut sum = vec![[0i64; PLANES]; (h + 1) * w1];
         for r in 0..h {
@@ -64,7 +64,7 @@ impl Tables {
             let mut row = [0i64; PLANES];
             for ((dst, up), &k) in below.iter_mut().zip(above).zip(&index[r * w..(r + 1) * w]) {
                 if k != NO_OUTER {
-                    for (s, v) in row.iter_mut().zip(&values[k]) {
+                    for (s, v) in row.iter_mut().zip(&values[k as usize]) {
                         *s = s.wrapping_add(*v);
                     }
                 }
@@ -95,13 +95,13 @@ impl Tables {
 }
 
 /// Marks a box pixel that is not an outer pixel in the index of [`flatness_grid`].
-const NO_OUTER: usize = usize::MAX;
+const NO_OUTER: u32 = u32::MAX;
 
 /// The five sums over rows r0..=r1 and columns c0..=c1, term by term (wrapping, like the
 /// tables, so both agree to the bit).
 fn direct_window(
     w: usize,
-    index: &[usize],
+    index: &[u32],
     values: &[[i64; PLANES]],
     (r0, r1): (usize, usize),
     (c0, c1): (usize, usize),
@@ -110,7 +110,7 @@ fn direct_window(
     for r in r0..=r1 {
         for &k in &index[r * w + c0..=r * w + c1] {
             if k != NO_OUTER {
-                for (s, v) in sum.iter_mut().zip(&values[k]) {
+                for (s, v) in sum.iter_mut().zip(&values[k as usize]) {
                     *s = s.wrapping_add(*v);
                 }
             }
@@ -189,8 +189,10 @@ fn flatness_with(
         .collect();
     // Box pixel -> position in `collar.outer`, for the window sums.
     let mut index = vec![NO_OUTER; h * w];
+    // u32 halves the index's memory traffic against usize. 2^32 outer pixels would need
+    // 160 GiB for `values` alone, so no real input overflows it.
     for (k, &i) in collar.outer.iter().enumerate() {
-        index[i] = k;
+        index[i] = k as u32;
     }
     let tables = tables.then(|| Tables::new(h, w, &index, &values));
     (0..collar.n_outer)

@@ -6,7 +6,8 @@
 //! (x − i)² + g(i)² is taken in the lexicographic order (squared distance, row, column), so the
 //! envelope's winner at every pixel is exactly the smallest such triple. Two parabolas tie only
 //! at their one intersection, and only where it falls on an integer; there the row decides.
-//! O(box) time whatever the mask, with no search around a pixel.
+//! Only the box columns that hold an inner pixel take part. The cost is O(box height × such
+//! columns) whatever the mask, with no search around a pixel.
 
 use rayon::prelude::*;
 
@@ -33,9 +34,12 @@ impl Offset {
 /// Below this many outer pixels the work is too small to pay for rayon's fork-join.
 const PARALLEL_MIN_OUTER: usize = 8192;
 
-/// Per pixel of the box: the vertical distance g to the nearest inner pixel of its column and
-/// that pixel's row (`i32::MAX` where the column has none, so such a column loses every tie).
+/// For the box columns that hold an inner pixel (`cols`, increasing), per box row: the
+/// vertical distance g to the nearest inner pixel of that column and that pixel's row, in
+/// row-major `h × cols.len()` arrays. Columns without any inner pixel can never be nearest,
+/// so they are left out: a segmentation with stray blobs has a wide box but few such columns.
 struct Columns {
+    cols: Vec<usize>,
     g: Vec<i32>,
     row: Vec<i32>,
 }
@@ -43,67 +47,82 @@ struct Columns {
 impl Columns {
     fn new(collar: &Collar) -> Self {
         let (h, w) = (collar.height, collar.width);
-        // Larger than any real distance on the box; its square fits easily in an i64.
-        let inf = (h + w) as i32;
-        // Distance to the nearest inner pixel at or above, then at or below; whole rows at a
-        // time with selects rather than branches, so the loops vectorise over columns.
-        let mut up = vec![inf; h * w];
-        for r in 0..h {
-            let class = &collar.class[r * w..(r + 1) * w];
-            let (prev, cur) = up.split_at_mut(r * w);
-            let cur = &mut cur[..w];
-            if r == 0 {
-                for (u, &k) in cur.iter_mut().zip(class) {
-                    *u = if k == INNER { 0 } else { inf };
-                }
-            } else {
-                let prev = &prev[(r - 1) * w..];
-                for ((u, &k), &p) in cur.iter_mut().zip(class).zip(prev) {
-                    *u = if k == INNER { 0 } else { (p + 1).min(inf) };
-                }
+        let mut has_inner = vec![false; w];
+        for class in collar.class.chunks_exact(w) {
+            for (f, &k) in has_inner.iter_mut().zip(class) {
+                *f |= k == INNER;
             }
         }
-        let mut g = vec![inf; h * w];
-        let mut row = vec![i32::MAX; h * w];
-        let mut down = vec![inf; w];
+        let cols: Vec<usize> = (0..w).filter(|&c| has_inner[c]).collect();
+        let n = cols.len();
+        // Larger than any real distance on the box; its square fits easily in an i64.
+        let inf = (h + w) as i32;
+        // Distance to the nearest inner pixel at or above, then at or below, row by row.
+        let mut up = vec![inf; h * n];
+        let mut prev = vec![inf; n];
+        for r in 0..h {
+            let class = &collar.class[r * w..(r + 1) * w];
+            for ((u, p), &c) in up[r * n..(r + 1) * n].iter_mut().zip(&mut prev).zip(&cols) {
+                *u = if class[c] == INNER {
+                    0
+                } else {
+                    (*p + 1).min(inf)
+                };
+                *p = *u;
+            }
+        }
+        let mut g = vec![inf; h * n];
+        let mut row = vec![i32::MAX; h * n];
+        let mut down = vec![inf; n];
         for r in (0..h).rev() {
-            let span = r * w..(r + 1) * w;
-            let class = &collar.class[span.clone()];
+            let class = &collar.class[r * w..(r + 1) * w];
+            let span = r * n..(r + 1) * n;
             let ups = &up[span.clone()];
             let (gs, rows) = (&mut g[span.clone()], &mut row[span]);
             let ri = r as i32;
-            for ((((d, &k), &u), gi), ri_out) in
-                down.iter_mut().zip(class).zip(ups).zip(gs).zip(rows)
-            {
-                *d = if k == INNER { 0 } else { (*d + 1).min(inf) };
-                // The upper one wins a tie: it has the smaller row.
-                let take_up = u <= *d;
-                let best = if take_up { u } else { *d };
-                *gi = best;
-                *ri_out = if best >= inf {
-                    i32::MAX
-                } else if take_up {
-                    ri - u
+            for (j, &c) in cols.iter().enumerate() {
+                let d = if class[c] == INNER {
+                    0
                 } else {
-                    ri + *d
+                    (down[j] + 1).min(inf)
                 };
+                down[j] = d;
+                let u = ups[j];
+                // The upper one wins a tie: it has the smaller row. Every listed column has
+                // an inner pixel, so at least one of the two is finite.
+                if u <= d {
+                    gs[j] = u;
+                    rows[j] = ri - u;
+                } else {
+                    gs[j] = d;
+                    rows[j] = ri + d;
+                }
             }
         }
-        Columns { g, row }
+        Columns { cols, g, row }
     }
 }
 
-/// The lower envelope of one box row: segment k covers columns `t[k]..t[k + 1]` and is won by
-/// column `s[k]`, in the (d², row, column) order.
-fn envelope(g: &[i32], frow: &[i32], s: &mut Vec<i64>, t: &mut Vec<i64>) {
-    let w = g.len() as i64;
-    let key = |x: i64, i: i64| {
-        let gi = i64::from(g[i as usize]);
-        ((x - i) * (x - i) + gi * gi, frow[i as usize], i)
+/// The lower envelope over x in `0..width` of the parabolas (x − cols[j])² + g[j]², in the
+/// (d², row, column) order: segment k covers `t[k]..t[k + 1]` and is won by parabola `s[k]`
+/// (an index into `cols`).
+fn envelope(
+    cols: &[usize],
+    g: &[i32],
+    frow: &[i32],
+    width: usize,
+    s: &mut Vec<usize>,
+    t: &mut Vec<i64>,
+) {
+    let pos = |j: usize| cols[j] as i64;
+    let key = |x: i64, j: usize| {
+        let gj = i64::from(g[j]);
+        ((x - pos(j)) * (x - pos(j)) + gj * gj, frow[j], pos(j))
     };
-    // First x at which parabola u (u > i) beats parabola i.
-    let start = |i: i64, u: i64| {
-        let (gi, gu) = (i64::from(g[i as usize]), i64::from(g[u as usize]));
+    // First x at which parabola b (right of a) beats parabola a.
+    let start = |a: usize, b: usize| {
+        let (i, u) = (pos(a), pos(b));
+        let (gi, gu) = (i64::from(g[a]), i64::from(g[b]));
         let (n, d) = (u * u - i * i + gu * gu - gi * gi, 2 * (u - i));
         // floor(n / d) through f64: n and d are exact (< 2^53) and a non-integer quotient is
         // at least 1/d from the next integer, far more than the division's rounding; an f64
@@ -112,33 +131,34 @@ fn envelope(g: &[i32], frow: &[i32], s: &mut Vec<i64>, t: &mut Vec<i64>) {
         if q * d > n {
             q -= 1;
         }
-        // At an integer intersection the values tie; u takes it only with the smaller row
-        // (equal rows leave it to i, the smaller column).
-        if q * d == n && frow[u as usize] < frow[i as usize] {
+        // At an integer intersection the values tie; b takes it only with the smaller row
+        // (equal rows leave it to a, the smaller column).
+        if q * d == n && frow[b] < frow[a] {
             q
         } else {
             q + 1
         }
     };
+    let w = width as i64;
     s.clear();
     t.clear();
     s.push(0);
     t.push(0);
-    for u in 1..w {
+    for b in 1..cols.len() {
         loop {
             let q = s.len() - 1;
-            if key(t[q], u) < key(t[q], s[q]) {
+            if key(t[q], b) < key(t[q], s[q]) {
                 if q == 0 {
-                    s[0] = u;
+                    s[0] = b;
                     break;
                 }
                 s.pop();
                 t.pop();
                 continue;
             }
-            let x = start(s[q], u);
+            let x = start(s[q], b);
             if x < w {
-                s.push(u);
+                s.push(b);
                 t.push(x);
             }
             break;
@@ -154,21 +174,21 @@ fn nearest_in_row(
     r: usize,
     ks: std::ops::Range<usize>,
 ) -> Vec<Offset> {
-    let w = collar.width;
-    let g = &cols.g[r * w..(r + 1) * w];
-    let frow = &cols.row[r * w..(r + 1) * w];
+    let (w, n) = (collar.width, cols.cols.len());
+    let g = &cols.g[r * n..(r + 1) * n];
+    let frow = &cols.row[r * n..(r + 1) * n];
     let (mut s, mut t) = (Vec::new(), Vec::new());
-    envelope(g, frow, &mut s, &mut t);
+    envelope(&cols.cols, g, frow, w, &mut s, &mut t);
     let mut seg = 0;
     ks.map(|k| {
         let x = (collar.outer[k] - r * w) as i64;
         while seg + 1 < t.len() && t[seg + 1] <= x {
             seg += 1;
         }
-        let i = s[seg];
+        let j = s[seg];
         Offset {
-            du: (x - i) as i32,
-            dv: (r as i64 - i64::from(frow[i as usize])) as i32,
+            du: (x - cols.cols[j] as i64) as i32,
+            dv: (r as i64 - i64::from(frow[j])) as i32,
         }
     })
     .collect()
