@@ -22,3 +22,15 @@ def real_data() -> Path:
     if not REAL.is_dir():
         pytest.skip(f"real sample frames not found at {REAL} (the ../shared folder is absent)")
     return REAL
+
+
+def randomised(model):
+    """Give BatchNorm layers non-trivial statistics so that normalisation mistakes show."""
+    import torch
+
+    gen = torch.Generator().manual_seed(5)
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.copy_(torch.rand(m.num_features, generator=gen) * 0.4 - 0.2)
+            m.running_var.copy_(torch.rand(m.num_features, generator=gen) + 0.5)
+    return model.eval()

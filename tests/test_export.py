@@ -13,6 +13,7 @@ torch = pytest.importorskip("torch")
 onnx = pytest.importorskip("onnx")
 ort = pytest.importorskip("onnxruntime")
 
+from conftest import randomised  # noqa: E402
 from graspsel import export, models  # noqa: E402
 from graspsel.checkpoint import save_checkpoint  # noqa: E402
 from graspsel.segmenter import Segmenter  # noqa: E402
@@ -24,15 +25,6 @@ NORM = {
     "depth_std": [0.4],
     "depth_scale": 0.001,
 }
-
-
-def randomised(model):
-    gen = torch.Generator().manual_seed(5)
-    for m in model.modules():
-        if isinstance(m, torch.nn.BatchNorm2d):
-            m.running_mean.copy_(torch.rand(m.num_features, generator=gen) * 0.4 - 0.2)
-            m.running_var.copy_(torch.rand(m.num_features, generator=gen) + 0.5)
-    return model.eval()
 
 
 def make_checkpoint(path, name):

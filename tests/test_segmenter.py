@@ -11,6 +11,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from conftest import randomised  # noqa: E402
 from graspsel import models  # noqa: E402
 from graspsel.checkpoint import (  # noqa: E402
     default_normalization,
@@ -26,16 +27,6 @@ NORM = {
     "depth_std": [0.4],
     "depth_scale": None,
 }
-
-
-def randomised(model):
-    """Give BatchNorm layers non-trivial statistics so that normalisation mistakes show."""
-    gen = torch.Generator().manual_seed(5)
-    for m in model.modules():
-        if isinstance(m, torch.nn.BatchNorm2d):
-            m.running_mean.copy_(torch.rand(m.num_features, generator=gen) * 0.4 - 0.2)
-            m.running_var.copy_(torch.rand(m.num_features, generator=gen) + 0.5)
-    return model.eval()
 
 
 @pytest.fixture(scope="module")

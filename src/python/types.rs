@@ -1,9 +1,7 @@
 //! The Python-facing classes (`Camera`, `Grasp`, `Selection`) and functions of `_core`.
 
 use nalgebra::{Matrix3, Matrix4, Vector3};
-use numpy::{
-    Element, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods, ToPyArray,
-};
+use numpy::{Element, PyArray2, PyArrayMethods, PyReadonlyArray2, ToPyArray};
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -103,9 +101,7 @@ impl PyCamera {
     /// The 3x3 intrinsic matrix K.
     fn matrix<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         let c = &self.inner;
-        Matrix3::new(c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0)
-            .to_owned()
-            .pipe_array(py)
+        Matrix3::new(c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0).pipe_array(py)
     }
 
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
@@ -545,14 +541,8 @@ fn run_select(
     opts: &Options,
 ) -> PyResult<Selection> {
     let mask = check_2d(mask, "mask")?;
+    // Rank and dtype are checked here; the shapes by the core, which owns that rule.
     let depth = check_2d(depth, "depth")?;
-    if mask.array.shape() != depth.array.shape() {
-        return Err(input_error(Error::ShapeMismatch {
-            arg: "depth",
-            expected: (mask.array.shape()[0], mask.array.shape()[1]),
-            got: (depth.array.shape()[0], depth.array.shape()[1]),
-        }));
-    }
     with_mask_type!(mask, select_mask(&mask, &depth, opts))
 }
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 from torch import Tensor, nn
 
 from graspsel.models._registry import register_model
@@ -110,6 +112,16 @@ class DeepLabV3PlusRGB(nn.Module):
         self.rgb_encoder.load_torchvision_state_dict(read_torchvision_weights(path))
 
 
+_M = TypeVar("_M", BiFCNet, DeepLabV3PlusRGB)
+
+
+def _with_weights(model: _M, weights_path: PathLike | None) -> _M:
+    """The builders' shared last step: ImageNet encoder weights from a local file, if given."""
+    if weights_path is not None:
+        model.load_encoder_weights(weights_path)
+    return model
+
+
 @register_model
 def bifcnet(
     *,
@@ -130,9 +142,7 @@ def bifcnet(
     model = BiFCNet(
         backbone=backbone, num_classes=num_classes, depth_channels=depth_channels, fusion="fcf"
     )
-    if weights_path is not None:
-        model.load_encoder_weights(weights_path)
-    return model
+    return _with_weights(model, weights_path)
 
 
 @register_model
@@ -157,9 +167,7 @@ def stacking(
         depth_channels=depth_channels,
         fusion="stacking",
     )
-    if weights_path is not None:
-        model.load_encoder_weights(weights_path)
-    return model
+    return _with_weights(model, weights_path)
 
 
 @register_model
@@ -177,6 +185,4 @@ def deeplabv3plus_rgb(
         weights_path: a local torchvision ImageNet state dict for the encoder.
     """
     model = DeepLabV3PlusRGB(backbone=backbone, num_classes=num_classes)
-    if weights_path is not None:
-        model.load_encoder_weights(weights_path)
-    return model
+    return _with_weights(model, weights_path)
