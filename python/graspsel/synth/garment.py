@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# Pixel classes of SPEC §1, re-exported here for the scene code.
-from graspsel.labels import BACKGROUND, CLOTH, INNER_EDGE, OUTER_EDGE
+# Pixel classes of SPEC §1.
+from graspsel.labels import CLOTH, INNER_EDGE, OUTER_EDGE
 
 # Width of the outer-edge band of the collar (SPEC §1, the paper's 1.5 cm).
 OUTER_BAND = 0.015
