@@ -9,6 +9,7 @@ the model needs the ``full`` extra (``pip install 'graspsel[full]'``).
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from typing import Any
 
 from graspsel._core import (
@@ -23,13 +24,13 @@ from graspsel._core import (
     select,
     select_report,
 )
+from graspsel._optional import MissingDependencyError, extra_for, missing_message
 
 __all__ = [
     "FLATNESS_RESOLUTION",
     "Camera",
     "Grasp",
     "InputError",
-    "Segmenter",
     "Selection",
     "__version__",
     "default_T_base_camera",
@@ -37,6 +38,11 @@ __all__ = [
     "select",
     "select_report",
 ]
+
+# `from graspsel import *` gives the numpy-only API, and Segmenter where torch is installed
+# (it is imported on access, so a numpy-only install must not list it).
+if importlib.util.find_spec("torch") is not None:
+    __all__.append("Segmenter")
 
 # Attributes that pull in heavy dependencies, resolved on first access (PEP 562).
 _LAZY = {
@@ -51,7 +57,14 @@ def __getattr__(name: str) -> Any:
     if name not in _LAZY:
         raise AttributeError(f"module 'graspsel' has no attribute {name!r}")
     module_name, attr = _LAZY[name]
-    module = importlib.import_module(module_name)
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        # graspsel.Segmenter without torch: say which extra brings it, not "No module torch".
+        if exc.name is None or extra_for(exc.name) is None:
+            raise
+        raise MissingDependencyError(
+            f"graspsel.{name}: {missing_message(exc.name)}") from exc
     value = module if attr is None else getattr(module, attr)
     globals()[name] = value
     return value

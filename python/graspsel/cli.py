@@ -6,6 +6,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from graspsel._optional import MissingDependencyError, extra_for, missing_message
 
@@ -15,14 +16,25 @@ from graspsel._optional import MissingDependencyError, extra_for, missing_messag
 _COMMANDS = {
     "select": "graspsel.commands.select",
     "demo": "graspsel.commands.demo",
+    "grasp": "graspsel.commands.grasp",
     "synth": "graspsel.synth.cli",
     "trial": "graspsel.sim.cli",
     "export": "graspsel.export",
+    "train": "graspsel.commands.train",
+    "eval": "graspsel.commands.eval",
+    "labelme": "graspsel.commands.labelme",
 }
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors in the one-line form every graspsel error has."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="graspsel",
         description="Grasp a hanging garment by its collar from RGB-D segmentation.",
     )
@@ -32,22 +44,53 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def error_line(exc: BaseException) -> str | None:
+    """The one-line message of an exception that means bad input, or None for one that means
+    a bug (which keeps its traceback).
+
+    Bad input is what graspsel raises for it: ``ValueError`` (``graspsel.InputError``
+    included), ``TypeError``, an ``OSError`` about a path (missing, a directory, unreadable,
+    unwritable, full disk) and a missing optional dependency.
+    """
+    if isinstance(exc, MissingDependencyError):
+        return str(exc)
+    if isinstance(exc, ModuleNotFoundError):
+        # A plain `import torch` deep inside a command: still say which extra brings it.
+        if exc.name is None or extra_for(exc.name) is None:
+            return None
+        return missing_message(exc.name)
+    if isinstance(exc, OSError):
+        if exc.filename is not None:
+            # Raised by the OS itself: "path: No such file or directory".
+            where = exc.filename if exc.filename2 is None else f"{exc.filename} -> {exc.filename2}"
+            return f"{where}: {exc.strerror or exc}"
+        return str(exc) or type(exc).__name__
+    if isinstance(exc, (ValueError, TypeError)):
+        return str(exc) or type(exc).__name__
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; bad input ends with one line on stderr,
+    ``graspsel <command>: error: <argument or path>: <what is wrong>``, and exit status 2.
+
+    Args:
+        argv: the arguments, default ``sys.argv[1:]``.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except MissingDependencyError as exc:
-        print(f"graspsel {args.command}: {exc}", file=sys.stderr)
-        return 2
-    except ModuleNotFoundError as exc:
-        # A plain `import torch` deep inside a command: still say which extra brings it.
-        if exc.name is None or extra_for(exc.name) is None:
+    except KeyboardInterrupt:
+        print(f"graspsel {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        line = error_line(exc)
+        if line is None:
             raise
-        print(f"graspsel {args.command}: {missing_message(exc.name)}", file=sys.stderr)
-        return 2
-    except (ValueError, TypeError, FileNotFoundError) as exc:
-        print(f"graspsel {args.command}: error: {exc}", file=sys.stderr)
+        # One line, whatever the message held.
+        line = " ".join(line.split())
+        print(f"graspsel {args.command}: error: {line}", file=sys.stderr)
         return 2
 
 

@@ -1,78 +1,312 @@
-"""Reading masks, depth images and camera files, and writing results atomically."""
+"""Reading masks, depth images and camera files; writing files atomically and JSON strictly."""
 
 from __future__ import annotations
 
+import errno
 import json
+import math
 import os
+import stat
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
+from graspsel import _png
 from graspsel._core import Camera
 from graspsel._optional import require
 
+__all__ = [
+    "CameraFile",
+    "atomic_write",
+    "check_output",
+    "dumps",
+    "read_array",
+    "read_camera",
+    "read_camera_file",
+    "read_image",
+    "write_json",
+]
 
-def read_array(path: str | Path, arg: str) -> np.ndarray:
-    """A 2-D image as stored: ``.npy`` with numpy, anything else with OpenCV, unchanged
-    (16-bit PNGs stay uint16).
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+
+
+def _read_bytes(path: str | Path, arg: str) -> bytes:
+    """The file's bytes, or an OSError whose message names the argument and the path."""
+    path = Path(path)
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{arg}: {path}: no such file") from None
+    except IsADirectoryError:
+        raise IsADirectoryError(f"{arg}: {path}: is a directory, not a file") from None
+    except PermissionError:
+        raise PermissionError(f"{arg}: {path}: permission denied") from None
+    except OSError as exc:
+        raise OSError(f"{arg}: {path}: cannot be read ({exc.strerror or exc})") from None
+
+
+def read_image(path: str | Path, arg: str) -> np.ndarray:
+    """An image file as stored, without colour conversion: PNG grey and palette images give
+    (H, W) (a palette PNG gives its palette indices, as VOC-style label masks are stored),
+    16-bit PNGs stay uint16, colour images give (H, W, 3) or (H, W, 4) in OpenCV's BGR(A)
+    order. PNGs need numpy only; other formats (JPEG, TIFF, ...) need OpenCV.
 
     Args:
         path: the file.
         arg: the argument's name, for error messages.
+
+    Raises:
+        FileNotFoundError, IsADirectoryError, PermissionError: the path cannot be read.
+        ValueError: the file is not a readable image.
+    """
+    data = _read_bytes(path, arg)
+    if _png.is_png(data):
+        try:
+            header = _png.read_header(data)
+            if header.color_type == _png.PALETTE:
+                return _png.decode(data)[0]
+            cv2 = _cv2_or_none()
+            if cv2 is None:
+                image, _ = _png.decode(data)
+                # Same channel order as OpenCV's, so both readers give the same array.
+                return image[..., [2, 1, 0, *range(3, image.shape[2])]] if image.ndim == 3 \
+                    else image
+        except _png.PngError as exc:
+            raise ValueError(f"{arg}: {path}: not a readable PNG: {exc}") from None
+    elif Path(path).suffix.lower() == ".png":
+        raise ValueError(f"{arg}: {path}: not a readable PNG: not a PNG file (bad signature)")
+    else:
+        cv2 = require("cv2", extra="io")
+    # The bytes are read once; OpenCV decodes what was checked above.
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ValueError(f"{arg}: {path}: not an image file OpenCV can read")
+    return image
+
+
+def _cv2_or_none() -> Any:
+    try:
+        return require("cv2", extra="io")
+    except ImportError:
+        return None
+
+
+def read_array(path: str | Path, arg: str) -> np.ndarray:
+    """A 2-D image such as a label mask or a depth image: ``.npy`` with numpy, anything else
+    with :func:`read_image`, unchanged (16-bit PNGs stay uint16, palette PNGs give indices).
+    A colour image file whose colour channels are all equal is taken as its first channel (an
+    alpha channel is ignored); a ``.npy`` file must hold a 2-D array.
+
+    Args:
+        path: the file.
+        arg: the argument's name, for error messages.
+
+    Raises:
+        FileNotFoundError, IsADirectoryError, PermissionError: the path cannot be read.
+        ValueError: not an image, or not a single-channel one.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{arg}: no such file {path}")
-    if path.suffix == ".npy":
-        array = np.load(path, allow_pickle=False)
+    if path.suffix.lower() == ".npy":
+        data = _read_bytes(path, arg)
+        try:
+            import io as _stdio
+
+            array = np.load(_stdio.BytesIO(data), allow_pickle=False)
+        except (ValueError, EOFError, OSError) as exc:
+            raise ValueError(f"{arg}: {path}: not a readable .npy file ({exc})") from None
+        if not isinstance(array, np.ndarray):
+            raise ValueError(f"{arg}: {path}: holds an archive, not one array")
     else:
-        cv2 = require("cv2")
-        array = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if array is None:
-            raise ValueError(f"{arg}: OpenCV cannot read {path} as an image")
-    if array.ndim == 3 and array.shape[2] in (3, 4):
-        # A label PNG saved in colour with equal channels is still a label image.
-        if not (array[..., 0] == array[..., 1]).all() or not (array[..., 0] == array[..., 2]).all():
-            raise ValueError(f"{arg}: {path} has {array.shape[2]} differing channels; expected a "
-                             "single-channel image")
+        array = read_image(path, arg)
+    if array.ndim == 3 and array.shape[2] in (2, 3, 4) and path.suffix.lower() != ".npy":
+        # A label PNG saved in colour (or grey) with equal channels is still a label image;
+        # an alpha channel (the last of 2 or 4) is ignored.
+        colour = array[..., :3] if array.shape[2] >= 3 else array[..., :1]
+        if not (colour == colour[..., :1]).all():
+            raise ValueError(f"{arg}: {path}: has {array.shape[2]} differing channels; "
+                             "expected a single-channel image (or a palette PNG)")
         array = array[..., 0]
+    if array.ndim != 2:
+        raise ValueError(f"{arg}: {path}: expected a 2-D image, got shape {array.shape}")
     return array
 
 
-def read_camera(path: str | Path) -> tuple[Camera, np.ndarray | None, float | None]:
-    """A camera JSON: ``{"fx", "fy", "cx", "cy"}`` or ``{"K": 3x3}``, optionally with
-    ``"T_base_camera"`` (4x4) and ``"depth_scale"`` (metres per unit).
+def _number(value: Any, field: str, where: str) -> float:
+    # bool is an int in Python but never a sensible camera value.
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{where}: {field} must be a number, got {json.dumps(value)}")
+    if not math.isfinite(value):
+        raise ValueError(f"{where}: {field} must be finite, got {value}")
+    return float(value)
 
-    Returns:
-        The camera, the transform or None, the depth scale or None.
+
+def _matrix(value: Any, field: str, where: str, shape: tuple[int, int]) -> np.ndarray:
+    rows, cols = shape
+    if not isinstance(value, list) or len(value) != rows:
+        raise ValueError(f"{where}: {field} must be a {rows}x{cols} list of lists, got "
+                         f"{_describe(value)}")
+    for i, row in enumerate(value):
+        if not isinstance(row, list) or len(row) != cols:
+            raise ValueError(f"{where}: {field} row {i} must hold {cols} numbers, got "
+                             f"{_describe(row)}")
+    return np.array([[_number(x, f"{field}[{i}][{j}]", where) for j, x in enumerate(row)]
+                     for i, row in enumerate(value)])
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, list):
+        return f"a list of {len(value)}"
+    return json.dumps(value)
+
+
+def _refuse_constant(name: str) -> float:
+    raise ValueError(f"{name} is not valid JSON")
+
+
+@dataclass(frozen=True)
+class CameraFile:
+    """What a camera JSON holds."""
+
+    camera: Camera
+    T_base_camera: np.ndarray | None
+    depth_scale: float | None
+    size: tuple[int, int] | None  # (width, height), when the file gives them
+
+
+def read_camera_file(path: str | Path, arg: str = "camera") -> CameraFile:
+    """A camera JSON, in either of two layouts:
+
+    - flat: ``{"fx", "fy", "cx", "cy"}`` or ``{"K": 3x3}``, optionally with ``"width"``,
+      ``"height"``, ``"T_base_camera"`` (4x4) and ``"depth_scale"`` (metres per unit);
+    - the per-scene meta JSON ``graspsel synth`` writes: the intrinsics (and ``width``,
+      ``height``) nested under ``"camera"``, ``depth_scale`` and ``T_base_camera`` at the top
+      level.
+
+    Args:
+        path: the file.
+        arg: the argument's name, for error messages.
+
+    Raises:
+        FileNotFoundError, IsADirectoryError, PermissionError: the path cannot be read.
+        ValueError: the file is not JSON, or a field is missing or malformed (named).
     """
-    path = Path(path)
+    where = f"{arg}: {path}"
+    text = _read_bytes(path, arg)
     try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"camera: no such file {path}") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"camera: {path} is not valid JSON ({exc})") from None
+        data = json.loads(text, parse_constant=_refuse_constant)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{where}: not valid JSON ({exc})") from None
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
     if not isinstance(data, dict):
-        raise ValueError(f"camera: {path} must hold a JSON object")
-    if "K" in data:
-        camera = Camera.from_matrix(np.asarray(data["K"], dtype=np.float64))
+        raise ValueError(f"{where}: must hold a JSON object")
+    intrinsics, prefix = data, ""
+    if "camera" in data:
+        intrinsics, prefix = data["camera"], "camera."
+        if not isinstance(intrinsics, dict):
+            raise ValueError(f"{where}: camera must be an object with fx, fy, cx, cy")
+    if "K" in intrinsics:
+        camera = Camera.from_matrix(_matrix(intrinsics["K"], f"{prefix}K", where, (3, 3)))
     else:
-        missing = [k for k in ("fx", "fy", "cx", "cy") if k not in data]
+        missing = [prefix + k for k in ("fx", "fy", "cx", "cy") if k not in intrinsics]
         if missing:
-            raise ValueError(f"camera: {path} lacks {', '.join(missing)} (or a 3x3 'K')")
-        camera = Camera(*(float(data[k]) for k in ("fx", "fy", "cx", "cy")))
+            raise ValueError(f"{where}: {', '.join(missing)} missing (give fx, fy, cx, "
+                             "cy or a 3x3 K)")
+        camera = Camera(*(_number(intrinsics[k], prefix + k, where)
+                          for k in ("fx", "fy", "cx", "cy")))
+    size = None
+    if "width" in intrinsics or "height" in intrinsics:
+        w, h = (_number(intrinsics.get(k), prefix + k, where) for k in ("width", "height"))
+        if w != int(w) or h != int(h) or w < 1 or h < 1:
+            raise ValueError(f"{where}: {prefix}width and {prefix}height must be "
+                             f"positive whole numbers, got {w:g} and {h:g}")
+        size = (int(w), int(h))
     transform = data.get("T_base_camera")
     scale = data.get("depth_scale")
-    return (
+    return CameraFile(
         camera,
-        None if transform is None else np.asarray(transform, dtype=np.float64),
-        None if scale is None else float(scale),
+        None if transform is None else _matrix(transform, "T_base_camera", where, (4, 4)),
+        None if scale is None else _number(scale, "depth_scale", where),
+        size,
     )
+
+
+def read_camera(path: str | Path, arg: str = "camera"
+                ) -> tuple[Camera, np.ndarray | None, float | None]:
+    """A camera JSON (see :func:`read_camera_file`) as (camera, T_base_camera or None,
+    depth_scale or None)."""
+    f = read_camera_file(path, arg)
+    return f.camera, f.T_base_camera, f.depth_scale
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it where Linux tells it (os.umask can only
+    be read by setting it, which races with other threads creating files)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _target(path: str | Path) -> Path:
+    """Where writing ``path`` lands: a symlink is followed to its target (which is replaced,
+    not the link), as ``open(path, "w")`` would."""
+    path = Path(path)
+    if path.is_symlink():
+        return Path(os.path.realpath(path))
+    return path
+
+
+def _nearest_existing(folder: Path) -> Path:
+    """``folder`` or its nearest ancestor that exists (what mkdir -p would build on)."""
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return folder
+
+
+def check_output(path: str | Path, arg: str) -> Path:
+    """Check, before any work, that ``path`` can be written as a file: not a directory, and
+    its folder exists or can be created and is writable.
+
+    Args:
+        path: the file to be written.
+        arg: the argument's name, for error messages.
+
+    Returns:
+        The path.
+
+    Raises:
+        IsADirectoryError, NotADirectoryError, PermissionError: it cannot be written.
+    """
+    path = Path(path)
+    target = _target(path)
+    if target.is_dir():
+        raise IsADirectoryError(f"{arg}: {path}: is a directory, not a file")
+    if target.exists() and not os.access(target, os.W_OK):
+        raise PermissionError(f"{arg}: {path}: permission denied (the file is read-only)")
+    folder = _nearest_existing(target.parent)
+    if not folder.is_dir():
+        raise NotADirectoryError(f"{arg}: {path}: {folder} is not a directory")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(f"{arg}: {path}: permission denied (cannot write in {folder})")
+    return path
 
 
 @contextmanager
@@ -81,27 +315,135 @@ def atomic_write(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
     without an error (flushed and fsynced first), so that a reader, or a run interrupted
     mid-write, sees the old file or the whole new one, never part of one.
 
+    The file gets what ``open(path, "w")`` would give it: a new file the mode 0666 less the
+    umask, a replaced file its old mode; a symlink is written through (its target is
+    replaced, the link stays). Missing parent folders are created.
+
     Args:
         path: the file to write.
         mode: ``"wb"`` or ``"w"``.
+
+    Raises:
+        OSError: the file cannot be written; the message names the path.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    if mode not in ("wb", "w"):
+        raise ValueError(f"mode: must be 'wb' or 'w', got {mode!r}")
+    shown = Path(path)
+    target = _target(path)
     try:
+        if target.is_dir():
+            raise IsADirectoryError(errno.EISDIR, "is a directory, not a file")
+        if target.exists() and not os.access(target, os.W_OK):
+            # What open(path, "w") does; the rename alone would not need the permission.
+            raise PermissionError(errno.EACCES, "permission denied (the file is read-only)")
+        if not _nearest_existing(target.parent).is_dir():
+            raise NotADirectoryError(errno.ENOTDIR, f"{_nearest_existing(target.parent)} is "
+                                     "not a directory")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            file_mode = stat.S_IMODE(target.stat().st_mode)
+        except FileNotFoundError:
+            file_mode = 0o666 & ~_umask()
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise type(exc)(exc.errno, exc.strerror or str(exc), str(shown)) from None
+    try:
+        os.fchmod(fd, file_mode)
         with os.fdopen(fd, mode) as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        os.replace(tmp, target)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    _fsync_dir(target.parent)
 
 
-def write_json(path: str | Path, obj: Any) -> Path:
-    """Writes JSON atomically (see :func:`atomic_write`)."""
+def _fsync_dir(folder: Path) -> None:
+    # The rename is durable only once the folder's entry is on disk too.
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _plain(obj: Any) -> Any:
+    """numpy scalars and arrays as Python values, for ``json.dumps(default=...)``."""
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def _first_non_finite(obj: Any, where: str = "") -> str | None:
+    """Where the first NaN or infinity in ``obj`` sits, as ``a.b[2]``, or None."""
+    if isinstance(obj, (float, np.floating)):
+        return None if math.isfinite(obj) else (where or "the value")
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "fc" and not np.isfinite(obj).all():
+            index = tuple(int(i) for i in np.argwhere(~np.isfinite(obj))[0])
+            return where + "".join(f"[{i}]" for i in index)
+        return None
+    if isinstance(obj, Mapping):
+        for key, value in obj.items():
+            found = _first_non_finite(value, f"{where}.{key}" if where else str(key))
+            if found:
+                return found
+    elif isinstance(obj, (list, tuple)):
+        for i, value in enumerate(obj):
+            found = _first_non_finite(value, f"{where}[{i}]")
+            if found:
+                return found
+    return None
+
+
+def dumps(obj: Any, *, indent: int | None = 2, sort_keys: bool = False) -> str:
+    """Strict JSON text (RFC 8259): NaN and infinities are refused, not written as the
+    non-standard ``NaN``/``Infinity`` tokens most JSON readers reject; a missing value must
+    be ``None`` (``null``). numpy scalars and arrays are written as numbers and lists.
+
+    Args:
+        obj: the value.
+        indent: as ``json.dumps``.
+        sort_keys: as ``json.dumps``.
+
+    Raises:
+        ValueError: ``obj`` holds a NaN or an infinity; the message says where.
+    """
+    try:
+        return json.dumps(obj, indent=indent, sort_keys=sort_keys, allow_nan=False,
+                          default=_plain)
+    except ValueError:
+        where = _first_non_finite(obj)
+        if where is None:
+            raise
+        raise ValueError(f"{where}: is NaN or infinite, which strict JSON cannot hold (a "
+                         "missing value must be None)") from None
+
+
+def write_json(path: str | Path, obj: Any, *, sort_keys: bool = False) -> Path:
+    """Writes ``obj`` as strict JSON (see :func:`dumps`) atomically (see :func:`atomic_write`).
+
+    Args:
+        path: the file.
+        obj: the value.
+        sort_keys: sort object keys.
+
+    Raises:
+        ValueError: ``obj`` holds a NaN or an infinity (nothing is written).
+        OSError: the file cannot be written.
+    """
+    text = dumps(obj, sort_keys=sort_keys) + "\n"
     with atomic_write(path, "w") as f:
-        json.dump(obj, f, indent=2)
-        f.write("\n")
+        f.write(text)
     return Path(path)
