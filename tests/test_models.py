@@ -10,7 +10,8 @@ from torch import nn  # noqa: E402
 
 from graspsel import models  # noqa: E402
 from graspsel.models import _registry  # noqa: E402
-from graspsel.models.encoders import ResNetEncoder  # noqa: E402
+from graspsel.models.encoders import MobileNetV3Encoder, ResNetEncoder  # noqa: E402
+from graspsel.models.fusion import FractalProcess  # noqa: E402
 
 VARIANTS = ("bifcnet", "stacking", "deeplabv3plus_rgb")
 CHANNELS = {
@@ -18,6 +19,8 @@ CHANNELS = {
     "resnet34": (64, 64, 128, 256, 512),
     "resnet50": (64, 256, 512, 1024, 2048),
     "resnet101": (64, 256, 512, 1024, 2048),
+    "resnet18_slim": (32, 32, 64, 128, 256),
+    "mobilenet_v3_large": (16, 24, 40, 112, 160),
 }
 
 
@@ -59,16 +62,25 @@ def test_models_builders_are_keyword_only():
 def test_models_unknown_backbone_and_bad_arguments():
     with pytest.raises(ValueError, match="unknown backbone 'resnet9'"):
         models.bifcnet(backbone="resnet9")
-    with pytest.raises(ValueError, match="in_channels"):
+    with pytest.raises(ValueError, match="depth_channels"):
         models.bifcnet(backbone="resnet18", depth_channels=2)
+    with pytest.raises(ValueError, match="depth_channels"):
+        models.deeplabv3plus_rgb(depth_channels=2)
     with pytest.raises(ValueError, match="num_classes"):
         models.stacking(backbone="resnet18", num_classes=0)
+    with pytest.raises(ValueError, match="decoder stride"):
+        models.bifcnet(decoder_stride=8)
+    for name in VARIANTS:
+        with pytest.raises(ValueError, match="eps"):
+            models.create(name, eps=0.0)
 
 
-@pytest.mark.parametrize("backbone", ["resnet18", "resnet34", "resnet50"])
+@pytest.mark.parametrize(
+    "backbone", ["resnet18", "resnet34", "resnet50", "resnet18_slim", "mobilenet_v3_large"]
+)
 def test_models_encoder_strides_and_channels(backbone):
     torch.manual_seed(0)
-    enc = ResNetEncoder(backbone, in_channels=1).eval()
+    enc = models.make_encoder(backbone, in_channels=1).eval()
     assert enc.out_channels == CHANNELS[backbone]
     with torch.no_grad():
         feats = enc(torch.randn(1, 1, 64, 48))
@@ -146,7 +158,8 @@ def test_models_fused_map_feeds_both_branches_and_the_decoder():
         f = seen[f"fuse{i}"][1]
         for branch in ("rgb", "depth"):
             torch.testing.assert_close(seen[f"{branch}{i + 1}"][0][0], seen[f"{branch}{i}"][1] + f)
-    low, high, _ = seen["decoder"][0]
+    low, high, _, fine = seen["decoder"][0]
+    assert fine is None  # the default decoder stride 4 takes no stem map
     assert torch.equal(low, seen["fuse0"][1]) and torch.equal(high, seen["fuse3"][1])
 
 
@@ -264,3 +277,136 @@ def test_models_never_download(monkeypatch, resnet18_weights):
     for name in VARIANTS:
         models.create(name, backbone="resnet18")
         models.create(name, backbone="resnet18", weights_path=resnet18_weights[0])
+
+
+def test_models_create_remembers_name_and_resolved_kwargs():
+    model = models.create("stacking", num_classes=3, weights_path=None)
+    assert model.registry_name == "stacking"
+    # defaults filled in, weights_path dropped: a checkpoint rebuilds the same model even if a
+    # default changes later
+    assert model.registry_kwargs == {
+        "backbone": "resnet18",
+        "num_classes": 3,
+        "depth_channels": 1,
+        "eps": 1e-2,
+        "decoder_channels": 256,
+        "decoder_stride": 4,
+    }
+    again = models.create(model.registry_name, **model.registry_kwargs)
+    shapes = {k: v.shape for k, v in model.state_dict().items()}
+    assert shapes == {k: v.shape for k, v in again.state_dict().items()}
+    with pytest.raises(TypeError, match=r"'stacking'.*fusion"):
+        models.create("stacking", fusion="fcf")
+
+
+def test_models_variants_share_one_keyword_set_and_default_to_resnet18():
+    import inspect
+
+    signatures = {
+        name: list(inspect.signature(getattr(models, name)).parameters) for name in VARIANTS
+    }
+    assert len({tuple(p) for p in signatures.values()}) == 1, signatures
+    kwargs = {"depth_channels": 3, "eps": 0.05, "decoder_channels": 32, "decoder_stride": 2}
+    for name in VARIANTS:
+        model = models.create(name, **kwargs)
+        assert model.rgb_encoder.backbone == "resnet18"
+        assert model.registry_kwargs["backbone"] == "resnet18"
+
+
+def test_models_eps_reaches_every_fractal_process():
+    model = models.bifcnet(backbone="resnet18_slim", eps=0.25, decoder_channels=32)
+    fps = [m for m in model.modules() if isinstance(m, FractalProcess)]
+    assert len(fps) == 16 and {fp.eps for fp in fps} == {0.25}
+    # and it changes the output: a larger floor stretches flat maps less
+    torch.manual_seed(0)
+    rgb, depth = inputs(1, 32, 32)
+    outs = []
+    for eps in (1e-2, 1e3):
+        torch.manual_seed(1)
+        net = models.bifcnet(backbone="resnet18_slim", eps=eps, decoder_channels=32).eval()
+        with torch.no_grad():
+            outs.append(net(rgb, depth))
+    assert not torch.allclose(outs[0], outs[1])
+
+
+@pytest.mark.parametrize("name", VARIANTS)
+@pytest.mark.parametrize("backbone", ["resnet18_slim", "mobilenet_v3_large"])
+def test_models_stride2_decoder_and_light_backbones(name, backbone):
+    torch.manual_seed(0)
+    model = models.create(name, backbone=backbone, decoder_channels=32, decoder_stride=2)
+    rgb, depth = inputs(2, 45, 38)
+    out = model(rgb, depth)
+    assert out.shape == (2, 4, 45, 38) and torch.isfinite(out).all()
+    out.logsumexp(dim=1).mean().backward()
+    # the stride-2 step is trained: its projection of the stems gets a gradient
+    assert model.decoder.fine_project[0].weight.grad.abs().sum() > 0
+    assert model.decoder.classifier.in_channels == 64
+
+
+def test_models_stride2_decoder_sees_both_stems():
+    torch.manual_seed(0)
+    model = models.bifcnet(backbone="resnet18_slim", decoder_channels=32, decoder_stride=2).eval()
+    seen = {}
+    model.decoder.register_forward_hook(lambda m, args, out: seen.setdefault("args", args))
+    stems = {}
+    model.rgb_encoder.stem.register_forward_hook(lambda m, a, out: stems.setdefault("r", out))
+    model.depth_encoder.stem.register_forward_hook(lambda m, a, out: stems.setdefault("d", out))
+    with torch.no_grad():
+        model(*inputs(1, 64, 48))
+    fine = seen["args"][3]
+    assert torch.equal(fine, torch.cat([stems["r"], stems["d"]], dim=1))
+    assert fine.shape == (1, 64, 32, 24)
+
+
+def test_models_light_backbone_sizes():
+    counts = {
+        b: n_params(models.bifcnet(backbone=b, decoder_channels=128))
+        for b in ("resnet18", "resnet18_slim", "mobilenet_v3_large")
+    }
+    print(counts)
+    # both light encoders keep a BiFCNet under 12.5 M parameters (25 MB in float16)
+    assert counts["resnet18_slim"] < 12.5e6 and counts["mobilenet_v3_large"] < 12.5e6
+    assert counts["resnet18_slim"] < counts["resnet18"] / 2
+
+
+def test_models_mobilenet_loads_torchvision_weights(tmp_path):
+    from torchvision.models import mobilenet_v3_large
+
+    torch.manual_seed(0)
+    reference = mobilenet_v3_large(weights=None, dilated=True).eval()
+    path = tmp_path / "mnv3.pth"
+    torch.save(reference.state_dict(), path)
+    model = models.bifcnet(backbone="mobilenet_v3_large", decoder_channels=32, weights_path=path)
+    enc = model.rgb_encoder.eval()
+    x = torch.randn(1, 3, 64, 64)
+    with torch.no_grad():
+        assert torch.equal(enc(x)[-1], reference.features[:16](x))
+    kernel = reference.state_dict()["features.0.0.weight"]
+    assert torch.equal(model.depth_encoder.stem[0][0].weight, kernel.sum(dim=1, keepdim=True))
+    with pytest.raises(ValueError, match="not a torchvision MobileNetV3"):
+        MobileNetV3Encoder().load_torchvision_state_dict({"conv1.weight": kernel})
+
+
+def test_models_param_groups_no_decay_on_norms_and_biases():
+    model = models.bifcnet(backbone="resnet18_slim", decoder_channels=32)
+    model.rgb_encoder.stem.conv1.weight.requires_grad_(False)
+    groups = models.param_groups(model, 1e-4)
+    assert [g["weight_decay"] for g in groups] == [1e-4, 0.0]
+    decayed = {id(p) for p in groups[0]["params"]}
+    undecayed = {id(p) for p in groups[1]["params"]}
+    trainable = {id(p) for p in model.parameters() if p.requires_grad}
+    assert decayed | undecayed == trainable and not decayed & undecayed
+    assert len(groups[0]["params"]) + len(groups[1]["params"]) == len(trainable)
+    for module in model.modules():
+        for name, p in module.named_parameters(recurse=False):
+            if not p.requires_grad:
+                continue
+            if isinstance(module, nn.BatchNorm2d) or name == "bias":
+                assert id(p) in undecayed
+            elif isinstance(module, (nn.Conv2d, nn.Linear)):
+                assert id(p) in decayed
+    torch.optim.SGD(groups, lr=0.1, momentum=0.9)  # the format optimisers take
+    with pytest.raises(ValueError, match="weight_decay"):
+        models.param_groups(model, -1.0)
+    with pytest.raises(TypeError, match="model"):
+        models.param_groups([1], 0.0)  # type: ignore[arg-type]

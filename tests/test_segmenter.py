@@ -355,3 +355,27 @@ def test_segmenter_cuda_matches_cpu(ckpt):
         rgb, depth_mm, depth_scale=0.001, return_probs=True
     )[1]
     np.testing.assert_allclose(cpu, gpu, atol=1e-3)
+
+
+def test_segmenter_exports_normalized_model():
+    import graspsel.segmenter as segmenter_module
+
+    assert {"NormalizedModel", "Segmenter"} <= set(segmenter_module.__all__)
+
+
+def test_segmenter_default_names_the_missing_file(monkeypatch, tmp_path):
+    import graspsel.segmenter as segmenter_module
+
+    missing = tmp_path / "weights" / "bifcnet-synthetic.pt"
+    monkeypatch.setattr(segmenter_module, "default_weights_path", lambda: missing)
+    with pytest.raises(FileNotFoundError, match=r"bifcnet-synthetic\.pt"):
+        Segmenter.default()
+
+
+def test_segmenter_default_loads_a_file_at_the_default_path(monkeypatch, ckpt):
+    import graspsel.segmenter as segmenter_module
+
+    monkeypatch.setattr(segmenter_module, "default_weights_path", lambda: ckpt)
+    seg = Segmenter.default(device="cpu")
+    rgb, depth = frame()
+    assert seg.predict(rgb, depth, depth_scale=0.001).shape == rgb.shape[:2]

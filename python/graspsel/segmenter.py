@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 from typing import Any, Dict, Mapping, Tuple, Union, cast
 
 import numpy as np
@@ -13,7 +14,17 @@ from torch import Tensor, nn
 from graspsel.checkpoint import load_checkpoint, validate_normalization
 from graspsel.models import create
 
+__all__ = ["DEFAULT_WEIGHTS", "NormalizedModel", "Segmenter", "default_weights_path"]
+
 PathLike = Union[str, "os.PathLike[str]"]
+
+# The model that ships in the wheel (docs/model-card.md), next to this file's package.
+DEFAULT_WEIGHTS = "bifcnet-synthetic.pt"
+
+
+def default_weights_path() -> Path:
+    """Where the shipped model lives: ``graspsel/weights/bifcnet-synthetic.pt``."""
+    return Path(__file__).resolve().parent / "weights" / DEFAULT_WEIGHTS
 
 
 class NormalizedModel(nn.Module):
@@ -143,6 +154,28 @@ class Segmenter:
                 f"{data['model']['name']!r} with {data['model']['kwargs']}: {exc}"
             ) from None
         return cls(model, data["normalization"], device=device, pad_multiple=pad_multiple)
+
+    @classmethod
+    def default(
+        cls, device: Union[str, torch.device, None] = None, *, pad_multiple: int = 16
+    ) -> Segmenter:
+        """The model shipped with graspsel (trained on synthetic scenes only, see
+        ``docs/model-card.md``).
+
+        Args:
+            device: as for :class:`Segmenter`.
+            pad_multiple: as for :class:`Segmenter`.
+
+        Raises:
+            FileNotFoundError: the installation carries no shipped model file.
+        """
+        path = default_weights_path()
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"the shipped model {str(path)!r} is missing from this graspsel installation; "
+                "use Segmenter.from_checkpoint(PATH) with a checkpoint of your own"
+            )
+        return cls.from_checkpoint(path, device=device, pad_multiple=pad_multiple)
 
     @property
     def num_classes(self) -> int:

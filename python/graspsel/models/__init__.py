@@ -8,17 +8,21 @@ from graspsel.models.bifcnet import (
     deeplabv3plus_rgb,
     stacking,
 )
-from graspsel.models.encoders import BACKBONES, ResNetEncoder
+from graspsel.models.encoders import BACKBONES, MobileNetV3Encoder, ResNetEncoder, make_encoder
+from graspsel.models.params import param_groups
 
 __all__ = [
     "BACKBONES",
     "BiFCNet",
     "DeepLabV3PlusRGB",
+    "MobileNetV3Encoder",
     "ResNetEncoder",
     "bifcnet",
     "create",
     "deeplabv3plus_rgb",
     "list_models",
+    "make_encoder",
+    "param_groups",
     "register_model",
     "stacking",
 ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from typing import Any, Callable, Dict, List, TypeVar
 
 from torch import nn
@@ -35,6 +36,12 @@ def register_model(fn: Builder | None = None, *, name: str | None = None) -> Any
 def create(name: str, **kwargs: Any) -> nn.Module:
     """Build the registered model ``name`` with the builder's keyword arguments.
 
+    The model remembers how it was built: ``model.registry_name`` is ``name`` and
+    ``model.registry_kwargs`` every builder argument **with its defaults filled in** (less
+    ``weights_path``: the weights end up in the state dict). A checkpoint saved from these
+    rebuilds the same model even if a builder's default changes later (the default backbone
+    did once, from ResNet-101 to ResNet-18).
+
     Args:
         name: a name from :func:`list_models`.
         **kwargs: passed to the builder, e.g. ``backbone="resnet18", num_classes=4``.
@@ -44,7 +51,23 @@ def create(name: str, **kwargs: Any) -> nn.Module:
     except KeyError:
         known = ", ".join(list_models()) or "(none)"
         raise ValueError(f"unknown model {name!r}; known models: {known}") from None
-    return builder(**kwargs)
+    try:
+        bound = inspect.signature(builder).bind(**kwargs)
+    except TypeError as exc:
+        raise TypeError(f"model {name!r}: {exc}") from None
+    bound.apply_defaults()
+    model = builder(**kwargs)
+    model.registry_name = name
+    recorded: Dict[str, Any] = {}
+    for key, value in bound.arguments.items():
+        if bound.signature.parameters[key].kind is inspect.Parameter.VAR_KEYWORD:
+            recorded.update(value)  # a builder taking **kwargs: what was passed through it
+        else:
+            recorded[key] = value
+    recorded.pop("weights_path", None)
+    model.registry_name = name
+    model.registry_kwargs = recorded
+    return model
 
 
 def list_models() -> List[str]:

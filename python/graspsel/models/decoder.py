@@ -62,11 +62,21 @@ class ASPP(nn.Module):
         return self.project(torch.cat(outputs, dim=1))
 
 
+DECODER_STRIDES = (4, 2)
+
+
 class DeepLabV3PlusDecoder(nn.Module):
     """DeepLab V3+: ASPP on the high-level map, 48-channel low-level projection, 3x3 refinement.
 
-    ``forward(low, high, size)`` returns class logits at ``size``, upsampled bilinearly, so the
-    output matches any input size (750x750 is not a multiple of the output stride).
+    ``forward(low, high, size, fine=None)`` returns class logits at ``size``, upsampled
+    bilinearly, so the output matches any input size (750x750 is not a multiple of the output
+    stride).
+
+    With ``stride=2`` a third, finer step follows the DeepLab V3+ refinement: the stride-4 map
+    is upsampled to the stride-2 ``fine`` map (the encoders' stems), ``fine`` projected to
+    ``fine_project_channels``, and one 3x3 conv-BN-ReLU of ``fine_channels`` feeds the
+    classifier. It exists for structures a few pixels wide (the collar's outer edge), which
+    the stride-4 logits can only draw as a blurred ramp.
 
     Args:
         low_channels: channels of the low-level (stride 4) map.
@@ -75,6 +85,10 @@ class DeepLabV3PlusDecoder(nn.Module):
         aspp_channels: width of ASPP and of the refinement convolutions (256).
         low_level_channels: width of the low-level projection (48).
         rates: ASPP dilation rates.
+        stride: 4 (DeepLab V3+) or 2 (the extra stride-2 step; needs ``fine_in_channels``).
+        fine_in_channels: channels of the stride-2 map given to ``forward`` as ``fine``.
+        fine_project_channels: width of its projection (32).
+        fine_channels: width of the stride-2 convolution (64).
     """
 
     def __init__(
@@ -86,8 +100,19 @@ class DeepLabV3PlusDecoder(nn.Module):
         aspp_channels: int = 256,
         low_level_channels: int = 48,
         rates: Sequence[int] = (6, 12, 18),
+        stride: int = 4,
+        fine_in_channels: int = 0,
+        fine_project_channels: int = 32,
+        fine_channels: int = 64,
     ) -> None:
         super().__init__()
+        if stride not in DECODER_STRIDES:
+            raise ValueError(f"decoder stride must be one of {DECODER_STRIDES}, got {stride}")
+        if aspp_channels < 1:
+            raise ValueError(f"decoder channels must be positive, got {aspp_channels}")
+        if stride == 2 and fine_in_channels < 1:
+            raise ValueError("a stride-2 decoder needs fine_in_channels (the stem's channels)")
+        self.stride = stride
         self.aspp = ASPP(high_channels, aspp_channels, rates)
         self.low_project = conv_bn_relu(low_channels, low_level_channels, 1)
         # Two 3x3 convolutions, as in the DeepLab V3+ reference decoder.
@@ -95,12 +120,26 @@ class DeepLabV3PlusDecoder(nn.Module):
             conv_bn_relu(aspp_channels + low_level_channels, aspp_channels, 3),
             conv_bn_relu(aspp_channels, aspp_channels, 3),
         )
-        self.classifier = nn.Conv2d(aspp_channels, num_classes, 1)
+        head_channels = aspp_channels
+        if stride == 2:
+            self.fine_project = conv_bn_relu(fine_in_channels, fine_project_channels, 1)
+            self.fine_refine = conv_bn_relu(aspp_channels + fine_project_channels, fine_channels, 3)
+            head_channels = fine_channels
+        self.classifier = nn.Conv2d(head_channels, num_classes, 1)
 
-    def forward(self, low: Tensor, high: Tensor, size: Tuple[int, int]) -> Tensor:
+    def forward(
+        self, low: Tensor, high: Tensor, size: Tuple[int, int], fine: Tensor | None = None
+    ) -> Tensor:
         low = self.low_project(low)
         high = F.interpolate(
             self.aspp(high), size=low.shape[-2:], mode="bilinear", align_corners=False
         )
-        logits = self.classifier(self.refine(torch.cat([high, low], dim=1)))
+        x = self.refine(torch.cat([high, low], dim=1))
+        if self.stride == 2:
+            if fine is None:
+                raise ValueError("a stride-2 decoder needs the stride-2 map (fine)")
+            fine = self.fine_project(fine)
+            x = F.interpolate(x, size=fine.shape[-2:], mode="bilinear", align_corners=False)
+            x = self.fine_refine(torch.cat([x, fine], dim=1))
+        logits = self.classifier(x)
         return F.interpolate(logits, size=size, mode="bilinear", align_corners=False)

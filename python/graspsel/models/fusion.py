@@ -148,18 +148,28 @@ class FractalCrossFusion(nn.Module):
         channels: channels C of each input and of the output.
         fractal_channels: the paper's n (3).
         reduction: the MLP's hidden width is ``2C / reduction`` (at least 1).
+        eps: the rescaling floor of the four fractal processes (:class:`FractalProcess`).
     """
 
-    def __init__(self, channels: int, *, fractal_channels: int = 3, reduction: int = 16) -> None:
+    def __init__(
+        self,
+        channels: int,
+        *,
+        fractal_channels: int = 3,
+        reduction: int = 16,
+        eps: float = 1e-2,
+    ) -> None:
         super().__init__()
+        if not eps > 0:
+            raise ValueError(f"eps must be positive, got {eps}")
         n = fractal_channels
         fused = 2 * channels + 2 * n
         self.project_rgb = conv_bn_relu(channels, n)
         self.project_depth = conv_bn_relu(channels, n)
-        self.fp_rgb = FractalProcess(n)
-        self.fp_depth = FractalProcess(n)
-        self.fp_rgb_cross = FractalProcess(n)
-        self.fp_depth_cross = FractalProcess(n)
+        self.fp_rgb = FractalProcess(n, eps=eps)
+        self.fp_depth = FractalProcess(n, eps=eps)
+        self.fp_rgb_cross = FractalProcess(n, eps=eps)
+        self.fp_depth_cross = FractalProcess(n, eps=eps)
         hidden = max(1, 2 * channels // reduction)
         self.channel_mlp = nn.Sequential(
             nn.Linear(2 * channels, hidden),
