@@ -15,9 +15,12 @@ VERSION = 1
 
 PathLike = Union[str, "os.PathLike[str]"]
 
-# Keys every checkpoint has; "optimizer", "augmenter" and "config" may be None.
+# Keys every checkpoint has; the optional ones may be None or absent (older files). The
+# training-state keys (scheduler, scaler, rng, best_metric, teacher, history) let `graspsel
+# train --resume` continue exactly where a run stopped.
 REQUIRED_KEYS = ("format", "version", "model", "state_dict", "normalization", "epoch")
-OPTIONAL_KEYS = ("optimizer", "augmenter", "config")
+OPTIONAL_KEYS = ("optimizer", "augmenter", "config", "scheduler", "scaler", "rng", "best_metric",
+                 "teacher", "history")
 
 # Input normalisation the model was trained with. rgb_mean/rgb_std apply to RGB in [0, 1];
 # depth_mean/depth_std (one value per depth channel) to depth in metres for raw depth (holes
@@ -104,6 +107,12 @@ def save_checkpoint(
     optimizer: Mapping[str, Any] | None = None,
     augmenter: Mapping[str, Any] | None = None,
     config: Mapping[str, Any] | None = None,
+    scheduler: Mapping[str, Any] | None = None,
+    scaler: Mapping[str, Any] | None = None,
+    rng: Mapping[str, Any] | None = None,
+    best_metric: float | None = None,
+    teacher: Mapping[str, Any] | None = None,
+    history: Any = None,
 ) -> Path:
     """Write a checkpoint; a crash mid-write leaves the old file, never a truncated one.
 
@@ -120,6 +129,12 @@ def save_checkpoint(
         optimizer: ``optimizer.state_dict()``, if training is to be resumed.
         augmenter: the adversarial augmenter's state dict.
         config: the resolved training configuration (plain types).
+        scheduler: the learning-rate scheduler's state dict.
+        scaler: the AMP gradient scaler's state dict.
+        rng: random generator states, as :func:`rng_state` returns them.
+        best_metric: the best validation score so far (graspsel train: mIoU).
+        teacher: the EMA teacher's state dict (adversarial augmentation).
+        history: per-epoch metrics, a list of dicts of plain values.
     """
     path = Path(path)
     kwargs = {k: v for k, v in dict(model_kwargs).items() if k != "weights_path"}
@@ -133,6 +148,12 @@ def save_checkpoint(
         "optimizer": None if optimizer is None else dict(optimizer),
         "augmenter": None if augmenter is None else dict(augmenter),
         "config": None if config is None else dict(config),
+        "scheduler": None if scheduler is None else dict(scheduler),
+        "scaler": None if scaler is None else dict(scaler),
+        "rng": None if rng is None else dict(rng),
+        "best_metric": None if best_metric is None else float(best_metric),
+        "teacher": None if teacher is None else dict(teacher),
+        "history": None if history is None else list(history),
     }
     for key, value in data.items():
         _check_plain(value, key)
@@ -183,3 +204,42 @@ def load_checkpoint(path: PathLike, *, map_location: Any = "cpu") -> Dict[str, A
     for key in OPTIONAL_KEYS:
         data.setdefault(key, None)
     return data
+
+
+def rng_state() -> Dict[str, Any]:
+    """The states of torch's, numpy's, Python's and (if initialised) CUDA's global generators,
+    as plain types and tensors that ``weights_only`` loading accepts."""
+    import random
+
+    import numpy as np
+
+    # The legacy global generator is the one third-party code draws from, hence saved.
+    kind, keys, pos, has_gauss, gauss = np.random.get_state()  # noqa: NPY002
+    version, internal, gauss_next = random.getstate()
+    cuda = None
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        cuda = list(torch.cuda.get_rng_state_all())
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {"kind": str(kind), "keys": torch.from_numpy(np.asarray(keys, np.int64)),
+                  "pos": int(pos), "has_gauss": int(has_gauss), "gauss": float(gauss)},
+        "python": {"version": int(version), "internal": [int(v) for v in internal],
+                   "gauss_next": None if gauss_next is None else float(gauss_next)},
+        "cuda": cuda,
+    }
+
+
+def set_rng_state(state: Mapping[str, Any]) -> None:
+    """Restore generator states saved by :func:`rng_state` (CUDA's only where available)."""
+    import random
+
+    import numpy as np
+
+    torch.set_rng_state(state["torch"].cpu())
+    n = state["numpy"]
+    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32),  # noqa: NPY002
+                         n["pos"], n["has_gauss"], n["gauss"]))
+    p = state["python"]
+    random.setstate((p["version"], tuple(p["internal"]), p["gauss_next"]))
+    if state.get("cuda") is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all([t.cpu() for t in state["cuda"]])
