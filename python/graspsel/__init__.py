@@ -31,6 +31,7 @@ __all__ = [
     "Camera",
     "Grasp",
     "InputError",
+    "Pipeline",
     "Selection",
     "__version__",
     "default_T_base_camera",
@@ -46,6 +47,7 @@ if importlib.util.find_spec("torch") is not None:
 
 # Attributes that pull in heavy dependencies, resolved on first access (PEP 562).
 _LAZY = {
+    "Pipeline": ("graspsel.pipeline", "Pipeline"),
     "Segmenter": ("graspsel.segmenter", "Segmenter"),
     "models": ("graspsel.models", None),
     "synth": ("graspsel.synth", None),

@@ -1,74 +1,213 @@
-"""`graspsel demo`: the whole job on built-in data, from an RGB-D scene to grasps and a picture."""
+"""`graspsel demo`: the whole job on built-in data, from an RGB-D scene to a simulated trial."""
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
-        help="segment a built-in synthetic scene, select grasps, write grasps.json and overlay.png",
+        help="synthetic scene -> segmentation -> two grasps -> simulated grasp-and-unfold trial",
         description=(
             "Generate a synthetic hanging-garment RGB-D scene (graspsel.synth), segment it with "
-            "--checkpoint if given (otherwise use the scene's exact labels and say so), choose "
-            "the two grasps and write them as JSON with a picture."
+            "the shipped model (or --checkpoint; --labels uses the scene's exact labels), choose "
+            "the two grasps, run the simulated grasp-and-unfold trial (graspsel.sim.trial), and "
+            "write grasps.json (grasps, the mask's IoU against the scene's labels, the trial) "
+            "and overlay.png."
         ),
     )
     p.add_argument("--out", default="out/demo", help="output folder")
     p.add_argument("--seed", type=int, default=0, help="scene seed")
     p.add_argument("--size", type=int, nargs=2, default=(480, 640), metavar=("H", "W"))
-    p.add_argument("--checkpoint", help="a trained graspsel checkpoint to segment with")
-    p.add_argument("--device", default="cpu", help="torch device for --checkpoint")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--checkpoint", help="segment with this checkpoint instead of the shipped "
+                     "model")
+    src.add_argument("--labels", action="store_true",
+                     help="use the scene's exact labels instead of a model")
+    p.add_argument("--device", default="cpu", help="torch device for the model")
+    p.add_argument("--no-trial", action="store_true", help="skip the simulated trial")
     p.set_defaults(func=run)
+
+
+class _ExactLabels:
+    """Stands in for a segmenter: returns the scene's exact labels (set before each frame)."""
+
+    num_classes = 4
+
+    def __init__(self) -> None:
+        self.label: Any = None
+
+    def predict(self, rgb: Any, depth: Any, *, return_probs: bool = False) -> Any:
+        import numpy as np
+
+        mask = self.label if self.label is not None else np.zeros(rgb.shape[:2], np.uint8)
+        if return_probs:
+            return mask, np.eye(self.num_classes, dtype=np.float32)[mask].transpose(2, 0, 1)
+        return mask
+
+
+def _finite(obj: Any) -> Any:
+    """NaN and infinities to None, recursively, so the JSON is strict."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def mask_metrics(pred: Any, target: Any) -> dict[str, Any]:
+    """mIoU, pixel accuracy and per-class IoU of a predicted mask against exact labels.
+
+    Classes absent from both get IoU None and are left out of the mean; 255 is ignored.
+    """
+    from graspsel.labels import CLASS_NAMES, IGNORE_INDEX, NUM_CLASSES
+
+    try:
+        from graspsel.metrics import ConfusionMatrix
+    except ImportError:
+        ConfusionMatrix = None  # before graspsel.metrics lands
+    if ConfusionMatrix is not None:
+        cm = ConfusionMatrix(NUM_CLASSES, ignore_index=IGNORE_INDEX)
+        cm.update(pred, target)
+        return _finite(dict(cm.to_dict(list(CLASS_NAMES))))
+    import numpy as np
+
+    keep = target != IGNORE_INDEX
+    t = target[keep].astype(np.int64)
+    p = np.minimum(pred[keep].astype(np.int64), NUM_CLASSES)  # out-of-range: never correct
+    m = np.bincount(t * (NUM_CLASSES + 1) + p, minlength=NUM_CLASSES * (NUM_CLASSES + 1))
+    m = m.reshape(NUM_CLASSES, NUM_CLASSES + 1)[:, :NUM_CLASSES]
+    tp = np.diag(m).astype(float)
+    union = m.sum(0) + m.sum(1) - tp
+    iou = [float(tp[i] / union[i]) if union[i] > 0 else None for i in range(NUM_CLASSES)]
+    defined = [v for v in iou if v is not None]
+    return {
+        "miou": float(np.mean(defined)) if defined else None,
+        "pixel_accuracy": float(tp.sum() / max(int(keep.sum()), 1)),
+        "iou": dict(zip(CLASS_NAMES, iou)),
+    }
+
+
+def _segmenter(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
+    """The segmenter the flags ask for, loaded (and for a model, checked) before any scene."""
+    if args.labels:
+        return _ExactLabels(), {"source": "exact labels", "exact_labels": True,
+                                "note": "--labels: the scene's exact labels, no model"}
+    from graspsel.segmenter import Segmenter
+
+    if args.checkpoint:
+        try:
+            seg = Segmenter.from_checkpoint(args.checkpoint, device=args.device)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"--checkpoint: no such file {args.checkpoint}") from None
+        except (ValueError, KeyError, RuntimeError) as exc:
+            raise ValueError(f"--checkpoint: {args.checkpoint}: {exc}") from None
+        return seg, {"source": "checkpoint", "checkpoint": str(args.checkpoint),
+                     "exact_labels": False, "note": ""}
+    default = getattr(Segmenter, "default", None)
+    try:
+        if default is None:
+            raise FileNotFoundError("this graspsel has no Segmenter.default()")
+        seg = default(device=args.device)
+    except FileNotFoundError as exc:
+        note = (f"no shipped model found ({exc}); segmented with the scene's exact labels "
+                "instead (pass --checkpoint to use a model)")
+        print(f"graspsel demo: {note}", file=sys.stderr)
+        return _ExactLabels(), {"source": "exact labels", "exact_labels": True, "note": note}
+    path = getattr(seg, "path", None)
+    return seg, {"source": "shipped model", "checkpoint": None if path is None else str(path),
+                 "exact_labels": False, "note": ""}
+
+
+def _check_model(pipe: Any) -> None:
+    """One small forward pass, so a checkpoint that cannot segment fails before the scene."""
+    import numpy as np
+
+    rgb = np.full((32, 32, 3), 128, np.uint8)
+    depth = np.full((32, 32), 0.8, np.float32)
+    hha = np.full((32, 32, 3), 128, np.uint8) if pipe.depth_channels == 3 else None
+    try:
+        pipe._segment(rgb, depth, hha, False)
+    except (ValueError, TypeError, RuntimeError) as exc:
+        raise ValueError(f"--checkpoint: the model cannot segment a frame: {exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from graspsel._core import select_report
     from graspsel.io import write_json
-    from graspsel.overlay import write_overlay
+    from graspsel.overlay import check_overlay_path, write_overlay
+    from graspsel.pipeline import Pipeline
     from graspsel.synth import generate_scene
 
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out: {out} exists and is not a folder")
+    overlay_path = check_overlay_path(out / "overlay.png")
+    t_start = time.perf_counter()
+    segmenter, source = _segmenter(args)
+    oracle = isinstance(segmenter, _ExactLabels)
+    # The scene's camera is not known yet; a camera-less pipeline checks the model alone.
+    if not oracle:
+        _check_model(Pipeline(segmenter))
+    t_load = time.perf_counter() - t_start
+
     t0 = time.perf_counter()
     scene = generate_scene(args.seed, size=tuple(args.size))
     t_scene = time.perf_counter() - t0
-    if args.checkpoint:
-        from graspsel.segmenter import Segmenter
+    if oracle:
+        segmenter.label = scene.label
+    pipe = Pipeline(segmenter, camera=scene.camera, T_base_camera=scene.T_base_camera)
+    result = pipe.grasps(scene.rgb, scene.depth)
+    metrics = mask_metrics(result.mask, scene.label)
 
-        segmenter = Segmenter.from_checkpoint(args.checkpoint, device=args.device)
-        t0 = time.perf_counter()
-        mask = segmenter.predict(scene.rgb, scene.depth)
-        t_seg = time.perf_counter() - t0
-        source = f"segmented by {args.checkpoint}"
-        accuracy = float((mask == scene.label).mean())
-    else:
-        mask, t_seg, accuracy = scene.label, 0.0, 1.0
-        source = "exact synthetic labels (no --checkpoint given)"
     t0 = time.perf_counter()
-    report = select_report(mask, scene.depth, camera=scene.camera,
-                           T_base_camera=scene.T_base_camera)
-    t_select = time.perf_counter() - t0
-    result = {
+    if args.no_trial:
+        trial_out: dict[str, Any] = {"run": False, "reason": "--no-trial"}
+    elif len(result.grasps) != 2:
+        trial_out = {"run": False, "success": False,
+                     "reason": f"{len(result.grasps)} grasp(s); the trial needs one per arm"}
+    else:
+        from graspsel.sim import trial
+
+        trial_out = {"run": True, **trial(scene, result.grasps).to_dict()}
+    t_trial = time.perf_counter() - t0
+
+    body = result.to_dict()
+    seconds = {"load_model": t_load, "scene": t_scene, **body.pop("seconds"), "trial": t_trial,
+               "total": time.perf_counter() - t_start}
+    report = {
         "scene": {"generator": "graspsel.synth.generate_scene", "seed": args.seed,
                   "size": list(args.size)},
         "segmentation": source,
-        "pixel_accuracy_vs_labels": accuracy,
+        "mask_vs_labels": metrics,
         "camera": scene.camera.to_dict(),
         "T_base_camera": np.asarray(scene.T_base_camera).tolist(),
-        "seconds": {"scene": round(t_scene, 3), "segment": round(t_seg, 3),
-                    "select": round(t_select, 5)},
-        **report.to_dict(),
+        **body,
+        "trial": trial_out,
+        "seconds": {k: round(float(v), 4) for k, v in seconds.items()},
     }
-    write_json(out / "grasps.json", result)
-    write_overlay(out / "overlay.png", mask, report.grasps, background=scene.rgb)
-    for g in report.grasps:
+    write_json(out / "grasps.json", _finite(report))
+    title = ("exact labels" if oracle else f"predicted, mIoU {metrics['miou']:.3f}")
+    write_overlay(overlay_path, result.mask, result.grasps, background=scene.rgb,
+                  camera=scene.camera, T_base_camera=scene.T_base_camera, title=title)
+    for g in result.grasps:
         print(g, file=sys.stderr)
-    print(f"graspsel demo: {len(report.grasps)} grasp(s) ({source}); wrote "
-          f"{out / 'grasps.json'} and {out / 'overlay.png'}", file=sys.stderr)
+    trial_msg = ("trial skipped" if not trial_out.get("run")
+                 else f"trial {'succeeded' if trial_out.get('success') else 'failed'}"
+                 + (f" ({trial_out['failure']})" if trial_out.get("failure") else ""))
+    miou = metrics["miou"]
+    print(f"graspsel demo: {len(result.grasps)} grasp(s) from {source['source']}"
+          f"{'' if miou is None else f' (mIoU {miou:.3f} against the labels)'}; {trial_msg}; "
+          f"wrote {out / 'grasps.json'} and {overlay_path}", file=sys.stderr)
+    if result.note:
+        print(f"graspsel demo: {result.note}", file=sys.stderr)
     return 0

@@ -1,0 +1,353 @@
+"""From aligned RGB-D frames to two grasp poses: segmentation, then the selection rule."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from graspsel._core import Camera, Grasp, Selection, select_report
+from graspsel.labels import CLASS_NAMES
+
+# Plausible range of a depth sensor's median valid depth, metres. Outside it the units are
+# almost certainly wrong (millimetres passed as metres, a wrong depth_scale), and a grasp
+# computed from such depth would send the arm to a point metres away from the garment.
+MIN_MEDIAN_DEPTH_M = 0.02
+MAX_MEDIAN_DEPTH_M = 30.0
+
+_INTEGER_DEPTH = (np.uint16, np.uint32)
+_FLOAT_DEPTH = (np.float32, np.float64)
+
+
+@dataclass
+class PipelineResult:
+    """One frame's outcome: the grasps, what they were chosen from, and how long it took.
+
+    Attributes:
+        grasps: at most one ``graspsel.Grasp`` per collar side, left first.
+        selection: the full ``graspsel.Selection`` (collar centre, per-side candidate counts).
+        mask: ``uint8 (H, W)`` predicted labels (background, outer edge, inner edge, cloth).
+        probabilities: ``float32 (C, H, W)`` class probabilities, or None unless requested.
+        timings: seconds spent in ``"prepare"`` (input checks, depth to metres),
+            ``"segment"``, ``"select"`` and ``"total"``.
+        note: why there are fewer than two grasps ("" when there are two).
+        meta: the frame's other keys when it came from :meth:`Pipeline.run` as a dict.
+    """
+
+    grasps: list[Grasp]
+    selection: Selection
+    mask: np.ndarray
+    probabilities: np.ndarray | None
+    timings: dict[str, float]
+    note: str = ""
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def grasp(self, side: str) -> Grasp | None:
+        """The grasp on ``side`` (``"left"`` or ``"right"``), or None."""
+        if side not in ("left", "right"):
+            raise ValueError(f"side must be 'left' or 'right', got {side!r}")
+        return next((g for g in self.grasps if g.side == side), None)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values for JSON: the selection's fields, label pixel counts, timings, note."""
+        counts = np.bincount(self.mask.ravel(), minlength=len(CLASS_NAMES))
+        out = self.selection.to_dict()
+        out["mask"] = {
+            "shape": [int(s) for s in self.mask.shape],
+            "pixels": {name: int(counts[i]) for i, name in enumerate(CLASS_NAMES)},
+        }
+        out["seconds"] = {k: round(float(v), 6) for k, v in self.timings.items()}
+        out["note"] = self.note
+        return out
+
+
+def _why_not_two(selection: Selection, mask: np.ndarray, depth_m: np.ndarray,
+                 outer: int, inner: int) -> str:
+    """A sentence saying why ``selection`` holds fewer than two grasps."""
+    if len(selection.grasps) == 2:
+        return ""
+    missing = [name for name, n in (("outer-edge", selection.n_outer),
+                                    ("inner-edge", selection.n_inner)) if n == 0]
+    if missing:
+        found = [int(v) for v in np.unique(mask)]
+        return (f"the mask has no {' and no '.join(missing)} pixels (labels {outer}/{inner}); "
+                f"label values found: {found}")
+    sides = []
+    for side, stats in (("left", selection.left), ("right", selection.right)):
+        if any(g.side == side for g in selection.grasps):
+            continue
+        if stats["candidates"] == 0 and stats["skipped_no_depth"] > 0:
+            valid = depth_m[depth_m > 0]
+            seen = (f"{valid.min():.3f}-{valid.max():.3f} m" if valid.size
+                    else "no valid depth at all")
+            sides.append(f"{side}: all {stats['skipped_no_depth']} candidates lack depth "
+                         f"(depth seen: {seen})")
+        else:
+            sides.append(f"{side}: no candidate outer-edge pixel")
+    return "; ".join(sides)
+
+
+def _as_camera(camera: Any) -> Camera | None:
+    if camera is None or isinstance(camera, Camera):
+        return camera
+    if isinstance(camera, Mapping):
+        if "K" in camera:
+            return Camera.from_matrix(np.asarray(camera["K"], dtype=np.float64))
+        missing = [k for k in ("fx", "fy", "cx", "cy") if k not in camera]
+        if missing:
+            raise ValueError(f"camera: the dict lacks {', '.join(missing)} (or a 3x3 'K')")
+        return Camera(*(float(camera[k]) for k in ("fx", "fy", "cx", "cy")))
+    array = np.asarray(camera)
+    if array.shape == (3, 3):
+        return Camera.from_matrix(array.astype(np.float64))
+    raise TypeError(
+        "camera must be a graspsel.Camera, a dict with fx, fy, cx, cy (or K), a 3x3 matrix or "
+        f"None, got {type(camera).__name__}"
+    )
+
+
+def _default_segmenter(device: Any) -> Any:
+    """``Segmenter.default()``, with an error that says what to do when no model ships."""
+    from graspsel.segmenter import Segmenter
+
+    default = getattr(Segmenter, "default", None)
+    try:
+        if default is None:
+            raise FileNotFoundError("this graspsel has no Segmenter.default()")
+        return default(device=device)
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(
+            f"segmenter: no shipped model found ({exc}); pass segmenter= a graspsel.Segmenter "
+            "or a checkpoint path (graspsel.Segmenter.from_checkpoint)"
+        ) from exc
+
+
+class Pipeline:
+    """Segments aligned RGB-D frames and chooses the two collar grasps (SPEC §2-3).
+
+    Typical use::
+
+        pipe = graspsel.Pipeline(camera=graspsel.Camera(518.9, 519.5, 325.6, 253.7))
+        result = pipe.grasps(rgb, depth_mm)          # rgb uint8 (H, W, 3), depth uint16 mm
+        for g in result.grasps:
+            print(g.side, g.point_base, g.quaternion)
+
+    Args:
+        segmenter: a ``graspsel.Segmenter`` (or any object with its ``predict``), a checkpoint
+            path, or None for the shipped model (``Segmenter.default()``; a
+            ``FileNotFoundError`` says so when none is installed).
+        camera: the intrinsics of the RGB camera that the depth is registered to: a
+            ``graspsel.Camera``, a dict (fx, fy, cx, cy or K), a 3x3 matrix, or None for pixel
+            grasps without 3-D poses.
+        T_base_camera: 4x4 rigid transform from the optical frame to the robot base; None for
+            ``graspsel.default_T_base_camera()``.
+        depth_scale: metres per unit of integer (uint16/uint32) depth; float depth is metres.
+        device: torch device for a segmenter loaded here (``segmenter`` None or a path).
+        **select_options: passed to ``graspsel.select_report`` (radius, min_neighbours,
+            flatness, outer_label, inner_label, ...); checked here, not at the first frame.
+    """
+
+    def __init__(
+        self,
+        segmenter: Any = None,
+        camera: Any = None,
+        T_base_camera: Any = None,
+        depth_scale: float = 0.001,
+        *,
+        device: Any = None,
+        **select_options: Any,
+    ) -> None:
+        if isinstance(depth_scale, bool) or not isinstance(depth_scale, (int, float)):
+            raise TypeError(f"depth_scale must be a number, got {type(depth_scale).__name__}")
+        if not np.isfinite(depth_scale) or depth_scale <= 0:
+            raise ValueError(f"depth_scale must be positive and finite, got {depth_scale}")
+        self.depth_scale = float(depth_scale)
+        self.camera = _as_camera(camera)
+        self.T_base_camera = (None if T_base_camera is None
+                              else np.asarray(T_base_camera, dtype=np.float64))
+        self.select_options = dict(select_options)
+        # One selection on a 1x1 frame checks the camera, the transform and every option now,
+        # with the core's own messages, instead of failing on the robot's first frame.
+        select_report(np.zeros((1, 1), np.uint8), np.zeros((1, 1), np.float32),
+                      camera=self.camera, T_base_camera=self.T_base_camera,
+                      **self.select_options)
+        self.outer_label = int(self.select_options.get("outer_label", 1))
+        self.inner_label = int(self.select_options.get("inner_label", 2))
+        if segmenter is None:
+            segmenter = _default_segmenter(device)
+        elif isinstance(segmenter, (str, os.PathLike)):
+            from graspsel.segmenter import Segmenter
+
+            segmenter = Segmenter.from_checkpoint(segmenter, device=device)
+        if not callable(getattr(segmenter, "predict", None)):
+            raise TypeError(
+                "segmenter must be a graspsel.Segmenter (an object with predict(rgb, depth)), a "
+                f"checkpoint path or None, got {type(segmenter).__name__}"
+            )
+        n_classes = getattr(segmenter, "num_classes", None)
+        if n_classes is not None and int(n_classes) <= max(self.outer_label, self.inner_label):
+            raise ValueError(
+                f"segmenter: the model predicts {n_classes} classes, so it never outputs the "
+                f"outer/inner edge labels {self.outer_label}/{self.inner_label}"
+            )
+        self.segmenter = segmenter
+
+    @property
+    def depth_channels(self) -> int:
+        """Depth channels the segmenter takes: 1 (raw depth), 3 (HHA) or 0 (RGB only)."""
+        module = getattr(self.segmenter, "module", None)
+        if module is None:
+            return 1
+        return int(getattr(module, "depth_channels", 1))
+
+    def _check_rgb(self, rgb: Any) -> np.ndarray:
+        if not isinstance(rgb, np.ndarray):
+            raise TypeError(f"rgb must be a numpy array, got {type(rgb).__name__}")
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] == 0 or rgb.shape[1] == 0:
+            raise ValueError(f"rgb must have shape (H, W, 3) with H, W > 0, got {rgb.shape}")
+        if rgb.dtype != np.uint8:
+            raise TypeError(f"rgb must be uint8 (0..255, RGB order), got {rgb.dtype}")
+        return rgb
+
+    def depth_metres(self, depth: Any, size: tuple[int, int]) -> np.ndarray:
+        """Depth as ``float32`` metres with 0 for "no depth", after checking it.
+
+        Args:
+            depth: ``uint16``/``uint32`` in sensor units (times ``depth_scale``) or
+                ``float32``/``float64`` metres; 0, NaN and inf mean no depth.
+            size: the RGB image's (H, W), which the depth must match (registered depth).
+        """
+        if not isinstance(depth, np.ndarray):
+            raise TypeError(f"depth must be a numpy array, got {type(depth).__name__}")
+        if depth.ndim != 2:
+            raise ValueError(f"depth must have shape (H, W), got {depth.shape}")
+        if depth.shape != size:
+            raise ValueError(
+                f"depth is {depth.shape} but rgb is {size}: the depth must be registered to "
+                "the RGB image, pixel for pixel"
+            )
+        if depth.dtype in _INTEGER_DEPTH:
+            metres = depth.astype(np.float32) * np.float32(self.depth_scale)
+            units = f"depth_scale: {self.depth_scale} m per unit"
+        elif depth.dtype in _FLOAT_DEPTH:
+            metres = depth.astype(np.float32)
+            metres[~np.isfinite(metres)] = 0.0
+            if (metres < 0).any():
+                raise ValueError("depth: negative values; 0, NaN and inf are the only holes")
+            units = "depth: float depth is read as metres"
+        else:
+            raise TypeError(
+                f"depth must be uint16/uint32 (sensor units) or float32/float64 (metres), got "
+                f"{depth.dtype}"
+            )
+        valid = metres[metres > 0]
+        if valid.size:
+            median = float(np.median(valid))
+            if not MIN_MEDIAN_DEPTH_M <= median <= MAX_MEDIAN_DEPTH_M:
+                hint = ("pass the sensor's integer image with depth_scale, or divide float depth "
+                        "to metres" if depth.dtype in _FLOAT_DEPTH
+                        else "set depth_scale to the sensor's metres per unit (0.001 for mm)")
+                raise ValueError(
+                    f"{units}, which puts the median valid depth at {median:.4g} m, outside "
+                    f"{MIN_MEDIAN_DEPTH_M}-{MAX_MEDIAN_DEPTH_M} m; {hint}"
+                )
+        return metres
+
+    def _segment(self, rgb: np.ndarray, depth_m: np.ndarray, hha: Any,
+                 probs: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        channels = self.depth_channels
+        if channels == 3:
+            if hha is None:
+                hha = self._hha(depth_m)
+            net_depth = hha
+        else:
+            net_depth = depth_m
+        out = self.segmenter.predict(rgb, net_depth, return_probs=probs)
+        mask, p = (out if probs else (out, None))
+        mask = np.asarray(mask)
+        if mask.shape != depth_m.shape:
+            raise ValueError(f"segmenter: returned a {mask.shape} mask for a {depth_m.shape} frame")
+        return mask.astype(np.uint8, copy=False), p
+
+    def _hha(self, depth_m: np.ndarray) -> np.ndarray:
+        if self.camera is None:
+            raise ValueError("camera: an HHA model needs the intrinsics to encode depth as HHA")
+        try:
+            from graspsel.data.hha import hha
+        except ImportError as exc:
+            raise ValueError(
+                "hha: this model takes HHA depth; pass hha= (uint8 (H, W, 3)) since "
+                "graspsel.data.hha is not available"
+            ) from exc
+        return hha(depth_m, self.camera.matrix())
+
+    def select(self, mask: np.ndarray, depth_m: np.ndarray) -> tuple[Selection, str]:
+        """The selection rule alone on a label mask and metric depth; returns the selection
+        and :class:`PipelineResult`'s note."""
+        selection = select_report(mask, depth_m, camera=self.camera,
+                                  T_base_camera=self.T_base_camera, **self.select_options)
+        return selection, _why_not_two(selection, mask, depth_m, self.outer_label,
+                                       self.inner_label)
+
+    def grasps(
+        self,
+        rgb: np.ndarray,
+        depth: np.ndarray,
+        return_probabilities: bool = False,
+        *,
+        hha: np.ndarray | None = None,
+    ) -> PipelineResult:
+        """Segment one frame and choose its grasps.
+
+        Args:
+            rgb: ``uint8 (H, W, 3)``, RGB order.
+            depth: ``(H, W)`` registered to ``rgb``: ``uint16``/``uint32`` sensor units (times
+                ``depth_scale``) or ``float32``/``float64`` metres; 0/NaN = no depth.
+            return_probabilities: also keep the ``float32 (C, H, W)`` class probabilities.
+            hha: the frame's HHA image for an HHA model; computed from depth when left out.
+        """
+        t0 = time.perf_counter()
+        rgb = self._check_rgb(rgb)
+        depth_m = self.depth_metres(depth, (rgb.shape[0], rgb.shape[1]))
+        t1 = time.perf_counter()
+        mask, probs = self._segment(rgb, depth_m, hha, return_probabilities)
+        t2 = time.perf_counter()
+        selection, note = self.select(mask, depth_m)
+        t3 = time.perf_counter()
+        timings = {"prepare": t1 - t0, "segment": t2 - t1, "select": t3 - t2, "total": t3 - t0}
+        return PipelineResult(list(selection.grasps), selection, mask, probs, timings, note)
+
+    def run(self, frames: Iterable[Any], return_probabilities: bool = False
+            ) -> Iterator[PipelineResult]:
+        """:meth:`grasps` for each frame, lazily, in order.
+
+        Args:
+            frames: ``(rgb, depth)`` pairs, or dicts with ``"rgb"`` and ``"depth"`` (and
+                optionally ``"hha"``); a dict's other keys come back as the result's ``meta``.
+            return_probabilities: as for :meth:`grasps`.
+        """
+        for i, frame in enumerate(frames):
+            meta: dict[str, Any] = {}
+            hha = None
+            if isinstance(frame, Mapping):
+                missing = [k for k in ("rgb", "depth") if k not in frame]
+                if missing:
+                    raise ValueError(f"frames[{i}]: the dict lacks {', '.join(missing)}")
+                rgb, depth, hha = frame["rgb"], frame["depth"], frame.get("hha")
+                meta = {k: v for k, v in frame.items() if k not in ("rgb", "depth", "hha")}
+            elif isinstance(frame, (tuple, list)) and len(frame) == 2:
+                rgb, depth = frame
+            else:
+                raise TypeError(f"frames[{i}]: expected (rgb, depth) or a dict, got "
+                                f"{type(frame).__name__}")
+            try:
+                result = self.grasps(rgb, depth, return_probabilities, hha=hha)
+            except (ValueError, TypeError) as exc:
+                kind = TypeError if isinstance(exc, TypeError) else ValueError
+                raise kind(f"frames[{i}]: {exc}") from exc
+            result.meta = meta
+            yield result

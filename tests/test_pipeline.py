@@ -1,0 +1,287 @@
+"""graspsel.Pipeline: segmentation then selection, input checks, sequences, real Kinect frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import graspsel
+from graspsel.examples import collar_example
+from graspsel.pipeline import Pipeline, PipelineResult
+
+torch = pytest.importorskip("torch")
+cv2 = pytest.importorskip("cv2")
+
+
+class FixedMask:
+    """A segmenter that returns one given mask, to test what the pipeline does around it."""
+
+    num_classes = 4
+
+    def __init__(self, mask: np.ndarray) -> None:
+        self.mask = mask
+        self.calls: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def predict(self, rgb, depth, *, return_probs=False):
+        self.calls.append((rgb, depth))
+        if return_probs:
+            return self.mask, np.eye(4, dtype=np.float32)[self.mask].transpose(2, 0, 1)
+        return self.mask
+
+
+def tiny_segmenter(seed: int = 0):
+    from graspsel.checkpoint import default_normalization
+    from graspsel.models import create
+    from graspsel.segmenter import Segmenter
+
+    torch.manual_seed(seed)
+    model = create("bifcnet", backbone="mobilenet_v3_large", decoder_channels=16)
+    return Segmenter(model, default_normalization(), device="cpu")
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return tiny_segmenter(seed=3)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return collar_example((96, 128))
+
+
+def test_grasps_are_select_on_the_segmenters_mask(scene):
+    seg = FixedMask(scene.mask)
+    T = graspsel.default_T_base_camera()
+    pipe = Pipeline(seg, camera=scene.camera, T_base_camera=T, radius=2)
+    result = pipe.grasps(np.zeros((*scene.mask.shape, 3), np.uint8), scene.depth)
+    want = graspsel.select_report(scene.mask, scene.depth, camera=scene.camera,
+                                  T_base_camera=T, radius=2)
+    assert isinstance(result, PipelineResult)
+    assert len(want.grasps) == 2
+    assert [(g.side, g.pixel, g.direction) for g in result.grasps] == [
+        (g.side, g.pixel, g.direction) for g in want.grasps]
+    for got, ref in zip(result.grasps, want.grasps):
+        np.testing.assert_allclose(got.pose, ref.pose, atol=1e-6)
+        assert got.depth == pytest.approx(ref.depth, abs=1e-6)
+    assert result.selection.left == want.left and result.note == ""
+    # The segmenter saw metres, holes kept as 0.
+    _, depth_seen = seg.calls[0]
+    assert depth_seen.dtype == np.float32
+    np.testing.assert_allclose(depth_seen, scene.depth * 0.001, rtol=1e-6)
+    assert result.grasp("left") is result.grasps[0] and result.grasp("right") is result.grasps[1]
+    assert set(result.timings) == {"prepare", "segment", "select", "total"}
+    assert result.timings["total"] >= result.timings["segment"] >= 0
+    d = result.to_dict()
+    assert d["mask"]["pixels"]["outer_edge"] == int((scene.mask == 1).sum())
+    assert list(d["grasps"][0]["pixel"]) == list(result.grasps[0].pixel)
+
+
+def test_float_metres_and_scaled_integer_depth_give_the_same_grasps(scene):
+    pipe_mm = Pipeline(FixedMask(scene.mask), camera=scene.camera)
+    tenth_mm = (scene.depth.astype(np.uint32) * 10).astype(np.uint16)
+    pipe_01 = Pipeline(FixedMask(scene.mask), camera=scene.camera, depth_scale=0.0001)
+    rgb = np.zeros((*scene.mask.shape, 3), np.uint8)
+    metres = scene.depth.astype(np.float64) / 1000.0
+    metres[scene.depth == 0] = np.nan
+    a = pipe_mm.grasps(rgb, scene.depth).grasps
+    b = pipe_01.grasps(rgb, tenth_mm).grasps
+    c = pipe_mm.grasps(rgb, metres).grasps
+    assert [g.pixel for g in a] == [g.pixel for g in b] == [g.pixel for g in c]
+    np.testing.assert_allclose([g.point_base for g in a], [g.point_base for g in c], atol=1e-6)
+
+
+def test_real_segmenter_probabilities_and_mask_agree(tiny):
+    pipe = Pipeline(tiny, camera=graspsel.Camera(100.0, 100.0, 31.5, 23.5))
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    depth = rng.integers(600, 900, (48, 64)).astype(np.uint16)
+    r = pipe.grasps(rgb, depth, return_probabilities=True)
+    assert r.mask.shape == (48, 64) and r.mask.dtype == np.uint8
+    assert r.probabilities.shape == (4, 48, 64)
+    np.testing.assert_allclose(r.probabilities.sum(0), 1.0, atol=1e-5)
+    np.testing.assert_array_equal(r.probabilities.argmax(0), r.mask)
+    assert pipe.grasps(rgb, depth).probabilities is None
+    np.testing.assert_array_equal(pipe.grasps(rgb, depth).mask, r.mask)
+
+
+def test_a_checkpoint_path_is_loaded(tmp_path, tiny):
+    from graspsel.checkpoint import default_normalization, save_checkpoint
+
+    seg = tiny
+    model = seg.module.model
+    path = save_checkpoint(tmp_path / "m.pt", model_name=model.registry_name,
+                           model_kwargs=model.registry_kwargs, state_dict=model.state_dict(),
+                           normalization=default_normalization())
+    rgb = np.full((32, 48, 3), 90, np.uint8)
+    depth = np.full((32, 48), 0.8, np.float32)
+    np.testing.assert_array_equal(Pipeline(str(path)).grasps(rgb, depth).mask,
+                                  Pipeline(seg).grasps(rgb, depth).mask)
+
+
+def test_without_a_shipped_model_the_error_says_so(monkeypatch):
+    from graspsel.segmenter import Segmenter
+
+    def missing(device=None):
+        raise FileNotFoundError("python/graspsel/weights/bifcnet-synthetic.pt")
+
+    monkeypatch.setattr(Segmenter, "default", staticmethod(missing), raising=False)
+    with pytest.raises(FileNotFoundError, match=r"segmenter: no shipped model.*bifcnet-synthetic"):
+        Pipeline()
+
+
+def test_the_shipped_model_is_the_default():
+    from graspsel.segmenter import Segmenter
+
+    try:
+        Segmenter.default(device="cpu")
+    except (AttributeError, FileNotFoundError) as exc:
+        pytest.skip(f"no shipped model yet: {exc}")
+    pipe = Pipeline()
+    r = pipe.grasps(np.zeros((40, 56, 3), np.uint8), np.full((40, 56), 800, np.uint16))
+    assert r.mask.shape == (40, 56) and r.mask.max() < 4
+
+
+Z3 = np.zeros((8, 8, 3), np.uint8)
+
+
+@pytest.mark.parametrize(
+    ("rgb", "depth", "kind", "match"),
+    [
+        ([[1]], np.zeros((8, 8), np.uint16), TypeError, "^rgb must be a numpy array"),
+        (Z3.astype(np.float32), np.zeros((8, 8), np.uint16), TypeError, "^rgb must be uint8"),
+        (Z3[..., 0], np.zeros((8, 8), np.uint16), ValueError, r"^rgb must have shape"),
+        (Z3, np.zeros((8, 9), np.uint16), ValueError, r"^depth is .*registered"),
+        (Z3, np.zeros((8, 8, 1), np.uint16), ValueError, r"^depth must have shape"),
+        (Z3, np.zeros((8, 8), np.int16), TypeError, "^depth must be uint16"),
+        (Z3, np.full((8, 8), 800.0, np.float32), ValueError,
+         r"^depth: float depth is read as metres.*800"),
+        (Z3, np.full((8, 8), -1.0), ValueError, "^depth: negative"),
+    ],
+)
+def test_bad_frames_are_refused_naming_the_argument(scene, rgb, depth, kind, match):
+    pipe = Pipeline(FixedMask(np.zeros((8, 8), np.uint8)))
+    with pytest.raises(kind, match=match):
+        pipe.grasps(rgb, depth)
+
+
+def test_a_depth_scale_that_misplaces_the_garment_is_refused(scene):
+    pipe = Pipeline(FixedMask(scene.mask), depth_scale=1.0)  # millimetres read as metres
+    with pytest.raises(ValueError, match=r"^depth_scale: 1.0 .*median valid depth at 79\d m"):
+        pipe.grasps(np.zeros((*scene.mask.shape, 3), np.uint8), scene.depth)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "kind", "match"),
+    [
+        ({"depth_scale": 0.0}, ValueError, "^depth_scale must be positive"),
+        ({"depth_scale": "mm"}, TypeError, "^depth_scale must be a number"),
+        ({"camera": "kinect"}, TypeError, "^camera must be"),
+        ({"camera": {"fx": 1.0}}, ValueError, "^camera: the dict lacks fy, cx, cy"),
+        ({"T_base_camera": np.eye(4) * 2}, ValueError, "^T_base_camera"),
+        ({"radius": -1}, ValueError, "^radius"),
+        ({"no_such_option": 1}, TypeError, "no_such_option"),
+        ({"segmenter": 3}, TypeError, "^segmenter must be"),
+    ],
+)
+def test_bad_construction_is_refused_at_once(kwargs, kind, match):
+    kwargs = {"segmenter": FixedMask(np.zeros((4, 4), np.uint8)), **kwargs}
+    with pytest.raises(kind, match=match):
+        Pipeline(**kwargs)
+
+
+def test_a_model_without_the_edge_classes_is_refused():
+    seg = FixedMask(np.zeros((4, 4), np.uint8))
+    seg.num_classes = 2
+    with pytest.raises(ValueError, match=r"^segmenter: the model predicts 2 classes"):
+        Pipeline(seg)
+
+
+def test_camera_forms_agree(scene):
+    cam = scene.camera
+    forms = [cam, cam.to_dict(), cam.matrix(), {"K": cam.matrix().tolist()}]
+    rgb = np.zeros((*scene.mask.shape, 3), np.uint8)
+    poses = [Pipeline(FixedMask(scene.mask), camera=c).grasps(rgb, scene.depth).grasps[0].pose
+             for c in forms]
+    for p in poses[1:]:
+        np.testing.assert_array_equal(p, poses[0])
+    assert Pipeline(FixedMask(scene.mask)).grasps(rgb, scene.depth).grasps[0].pose is None
+
+
+def test_notes_say_why_a_frame_has_no_grasps(scene):
+    rgb = np.zeros((*scene.mask.shape, 3), np.uint8)
+    no_inner = np.where(scene.mask == 2, 3, scene.mask).astype(np.uint8)
+    r = Pipeline(FixedMask(no_inner)).grasps(rgb, scene.depth)
+    assert r.grasps == [] and "no inner-edge pixels" in r.note and "[0, 1, 3]" in r.note
+    r = Pipeline(FixedMask(scene.mask)).grasps(rgb, np.zeros_like(scene.depth))
+    assert r.grasps == [] and "lack depth" in r.note and "no valid depth" in r.note
+
+
+def test_run_yields_in_order_with_meta_and_names_the_bad_frame(scene):
+    pipe = Pipeline(FixedMask(scene.mask), camera=scene.camera)
+    rgb = np.zeros((*scene.mask.shape, 3), np.uint8)
+    empty = np.zeros_like(scene.depth)
+    frames = [(rgb, scene.depth), {"rgb": rgb, "depth": empty, "stamp": 7}]
+    results = list(pipe.run(frames))
+    assert [len(r.grasps) for r in results] == [2, 0]
+    assert results[0].meta == {} and results[1].meta == {"stamp": 7}
+    it = pipe.run(iter([(rgb, scene.depth), (rgb, scene.depth[:-1])]))
+    assert len(next(it).grasps) == 2  # lazy: the first frame comes before the bad one is read
+    with pytest.raises(ValueError, match=r"^frames\[1\]: depth is"):
+        next(it)
+    with pytest.raises(ValueError, match=r"^frames\[0\]: the dict lacks depth"):
+        list(pipe.run([{"rgb": rgb}]))
+    with pytest.raises(TypeError, match=r"^frames\[0\]: expected"):
+        list(pipe.run([rgb]))
+
+
+def test_pipeline_is_exported_lazily():
+    assert graspsel.Pipeline is Pipeline
+    assert "Pipeline" in graspsel.__all__
+
+
+# Real Kinect frames: (folder, rgb, depth, metres per unit or None for float, fx, fy, cx, cy).
+REAL_FRAMES = [
+    ("nyu_sagate", "rgb_0.jpg", "depth_0.npy", None, 518.8579, 519.4696, 325.5824, 253.7362),
+    ("nyu_rcnn", "rgb.png", "depth_raw.png", 0.001, 518.8579, 519.4696, 285.5824, 208.7362),
+    ("kinect2_esanet", "rgb.png", "depth.png", 0.0001, 365.0, 365.0, 256.0, 212.0),
+    ("nyu_sgacnet", "rgb.png", "depth.png", 0.001, 518.8579, 519.4696, 325.5824, 253.7362),
+    ("tum", "rgb.png", "depth.png", 0.0002, 525.0, 525.0, 319.5, 239.5),
+]
+
+
+def read_real(folder, rgb_name, depth_name):
+    rgb = cv2.imread(str(folder / rgb_name), cv2.IMREAD_COLOR)[..., ::-1].copy()
+    path = folder / depth_name
+    depth = (np.load(path) if path.suffix == ".npy"
+             else cv2.imread(str(path), cv2.IMREAD_UNCHANGED))
+    return rgb, depth
+
+
+def test_real_kinect_frames_run_through_the_pipeline(real_data, tiny):
+    seg = tiny
+    for name, rgb_name, depth_name, scale, *K in REAL_FRAMES:
+        folder = real_data / name
+        if not (folder / rgb_name).is_file():
+            pytest.skip(f"{folder / rgb_name} is missing")
+        rgb, depth = read_real(folder, rgb_name, depth_name)
+        camera = graspsel.Camera(*K)
+        pipe = Pipeline(seg, camera=camera, depth_scale=scale or 0.001)
+        r = pipe.grasps(rgb, depth, return_probabilities=True)
+        assert r.mask.shape == depth.shape and r.mask.dtype == np.uint8, name
+        assert r.mask.max() < 4 and np.isfinite(r.probabilities).all(), name
+        for g in r.grasps:
+            assert np.isfinite(g.pose).all() and 0.2 < g.depth < 10.0, name
+        # The selection on real depth with its holes: a collar drawn over the frame gets
+        # grasps whose depth comes only from valid pixels, or a note saying why not.
+        h, w = depth.shape
+        collar = collar_example((h, w)).mask
+        r2 = Pipeline(FixedMask(collar), camera=camera,
+                      depth_scale=scale or 0.001).grasps(rgb, depth)
+        metres = depth * scale if scale else np.nan_to_num(depth)
+        for g in r2.grasps:
+            u, v = g.pixel
+            near = [metres[v + dv, u + du] for du, dv in ((1, 0), (-1, 0), (0, 1), (0, -1))
+                    if 0 <= u + du < w and 0 <= v + dv < h and metres[v + dv, u + du] > 0]
+            assert g.depth == pytest.approx(np.mean(near), abs=1e-5), name
+            assert np.isfinite(g.pose).all()
+        assert len(r2.grasps) == 2 or r2.note, name
