@@ -370,6 +370,19 @@ def test_distributed_augmenters_stay_identical(tmp_path):
     assert any(s0[k].abs().sum() > 0 for k in ("geometric.out.weight", "color.noise_out.weight"))
 
 
+def test_steps_run_under_autocast():
+    """The trainer's mixed precision wraps the steps; outputs keep the input dtypes."""
+    rgb, depth, label = batch(4)
+    model = TinyNet()
+    aug = AdversarialAugmenter(depth_jitter=True, path_probs=(0.3, 0.3, 0.4), generator=0)
+    perturb(aug)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        loss = aug.model_step(model, rgb, depth, label, ce)
+        stats = aug.augmenter_step(model, EMATeacher(model), rgb, depth, label, ce)
+    assert torch.isfinite(loss) and all(math.isfinite(v) for v in stats.values())
+    assert [t.dtype for t in aug.last_augmented] == [torch.float32, torch.float32, torch.int64]
+
+
 # ------------------------------------------------------------------ teacher, checkpoint
 
 

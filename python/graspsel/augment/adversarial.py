@@ -216,8 +216,8 @@ class AdversarialAugmenter(nn.Module):
         adv_weight: float = 1.0,
         teacher_weight: float = 1.0,
         color_weight: float = 10.0,
-        swd_directions: int = 32,
-        swd_pixels: int = 4096,
+        swd_directions: int = 16,
+        swd_pixels: int = 2048,
         generator: torch.Generator | int | None = None,
     ) -> None:
         super().__init__()

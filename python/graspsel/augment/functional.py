@@ -40,6 +40,8 @@ def apply_color(rgb: Tensor, scale: Tensor, shift: Tensor) -> Tensor:
 def depth_validity(depth: Tensor) -> Tensor:
     """(N, 1, H, W) float mask: 1 where the pixel has depth. A pixel is a hole when all its
     depth channels are 0 (raw depth: 0 = no reading; HHA: the encoders leave holes at 0)."""
+    if depth.shape[1] == 1:
+        return (depth != 0).to(depth.dtype)
     return (depth != 0).any(dim=1, keepdim=True).to(depth.dtype)
 
 
