@@ -3,55 +3,130 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+from typing import Any
 
-from graspsel._core import select_report
+import numpy as np
+
+from graspsel._core import Selection, select_report
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "select",
         help="choose two grasps from a label mask and a depth image",
-        description="Choose one grasp per collar side (SPEC §2-3) and write them as JSON.",
+        description="Choose one grasp per collar side (docs/method.md §2-3) and write them as "
+        "JSON. Bad input ends with one line on stderr and exit status 2; an empty result is "
+        "written too, and stderr says why it is empty.",
     )
-    p.add_argument("--mask", required=True, help="label image (PNG or .npy), SPEC classes")
-    p.add_argument("--depth", required=True, help="depth image aligned with the mask")
+    p.add_argument("--mask", required=True, help="label image (PNG, palette PNGs as their "
+                   "indices, or .npy): 1 outer edge, 2 inner edge")
+    p.add_argument("--depth", required=True, help="depth image aligned with the mask (16-bit "
+                   "PNG in sensor units, or .npy; float .npy in metres)")
     p.add_argument("--camera", help="camera JSON: fx, fy, cx, cy (or K), optional "
-                   "T_base_camera and depth_scale; without it no 3-D poses are computed")
+                   "T_base_camera and depth_scale, or the meta/NAME.json `graspsel synth` "
+                   "writes; without it no 3-D poses are computed")
     p.add_argument("--depth-scale", type=float,
-                   help="metres per depth unit (default 0.001 for integer depth, 1 for float)")
+                   help="metres per depth unit of integer depth (default: the camera file's, "
+                   "else 0.001)")
     p.add_argument("--radius", type=int, default=3, help="flatness window half-width")
     p.add_argument("--min-neighbours", type=int, help="default 2*radius")
     p.add_argument("--flatness", choices=["paper", "circular"], default="paper")
     p.add_argument("--outer-label", type=int, default=1)
     p.add_argument("--inner-label", type=int, default=2)
     p.add_argument("--out", help="write the grasps here (default: standard output)")
-    p.add_argument("--overlay", help="write a picture of the mask with the grasps drawn")
+    p.add_argument("--overlay", help="write a picture of the mask with the grasps drawn "
+                   "(.png, .jpg, ...)")
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    from graspsel.io import read_array, read_camera, write_json
+def _values(a: np.ndarray, limit: int = 12) -> str:
+    found = np.unique(a)
+    shown = ", ".join(str(int(v)) for v in found[:limit])
+    return shown + (f", ... ({len(found)} values)" if len(found) > limit else "")
 
-    mask = read_array(args.mask, "mask")
-    depth = read_array(args.depth, "depth")
+
+def why_empty(report: Selection, mask: np.ndarray, depth: np.ndarray, *, outer_label: int = 1,
+              inner_label: int = 2, radius: int = 3,
+              min_neighbours: int | None = None) -> list[str]:
+    """Why a side got no grasp, one sentence per missing side (none when both have one).
+
+    Args:
+        report: what ``select_report`` returned for ``mask`` and ``depth``.
+        mask: the label image.
+        depth: the depth image.
+        outer_label: the outer-edge label ``select_report`` was given.
+        inner_label: the inner-edge label.
+        radius: the flatness window half-width.
+        min_neighbours: the neighbour threshold (default 2*radius).
+    """
+    if len(report.grasps) == 2:
+        return []
+    missing = []
+    if report.n_outer == 0:
+        missing.append(f"no outer-edge pixels (label {outer_label})")
+    if report.n_inner == 0:
+        missing.append(f"no inner-edge pixels (label {inner_label})")
+    if missing:
+        return [f"the mask has {' and '.join(missing)}; label values found: {_values(mask)} "
+                "(set --outer-label / --inner-label if your labels differ)"]
+    reasons = []
+    have = {g.side for g in report.grasps}
+    for side, counts in (("left", report.left), ("right", report.right)):
+        if side in have:
+            continue
+        skipped = counts["skipped_no_depth"]
+        if skipped:
+            valid = depth[np.isfinite(depth) & (depth > 0)] if depth.dtype.kind == "f" \
+                else depth[depth > 0]
+            seen = (f"{valid.min():g}..{valid.max():g} over {valid.size} of {depth.size} pixels"
+                    if valid.size else "none: every depth pixel is 0 or NaN")
+            reasons.append(f"{side} side: every one of its {skipped} candidate(s) lacked depth "
+                           f"at its 4 neighbours; valid depth values seen: {seen}")
+        else:
+            need = 2 * radius if min_neighbours is None else min_neighbours
+            reasons.append(f"{side} side: no outer-edge pixel there has {need} other outer "
+                           f"pixels within radius {radius} (too thin or scattered; see "
+                           "--radius, --min-neighbours)")
+    return reasons
+
+
+def run(args: argparse.Namespace) -> int:
+    from graspsel.io import check_output, read_array, read_camera_file, write_json
+
+    # Every output is checked before any work, so that nothing is half written.
+    if args.out:
+        check_output(args.out, "--out")
+    if args.overlay:
+        from graspsel.overlay import check_overlay_path
+
+        check_output(args.overlay, "--overlay")
+        check_overlay_path(args.overlay, "--overlay")
+    mask = read_array(args.mask, "--mask")
+    depth = read_array(args.depth, "--depth")
     camera = transform = None
     scale = args.depth_scale
     if args.camera:
-        camera, transform, file_scale = read_camera(args.camera)
-        scale = scale if scale is not None else file_scale
+        cam = read_camera_file(args.camera, "--camera")
+        camera, transform = cam.camera, cam.T_base_camera
+        if cam.size is not None and cam.size != (mask.shape[1], mask.shape[0]):
+            raise ValueError(f"--camera: {args.camera}: is for {cam.size[0]}x{cam.size[1]} "
+                             f"images, the mask is {mask.shape[1]}x{mask.shape[0]}")
+        # A file's depth_scale describes integer depth units; float depth is in metres.
+        if scale is None and depth.dtype.kind in "ui":
+            scale = cam.depth_scale
     report = select_report(
         mask, depth, camera=camera, T_base_camera=transform, depth_scale=scale,
         outer_label=args.outer_label, inner_label=args.inner_label, radius=args.radius,
         min_neighbours=args.min_neighbours, flatness=args.flatness,
     )
-    result = report.to_dict()
+    result: dict[str, Any] = report.to_dict()
     if args.out:
         write_json(args.out, result)
     else:
-        json.dump(result, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        from graspsel.io import dumps
+
+        sys.stdout.write(dumps(result) + "\n")
     if args.overlay:
         from graspsel.overlay import write_overlay
 
@@ -59,4 +134,8 @@ def run(args: argparse.Namespace) -> int:
     n = len(report.grasps)
     print(f"graspsel select: {n} grasp(s)" + (f", written to {args.out}" if args.out else ""),
           file=sys.stderr)
+    for reason in why_empty(report, mask, depth, outer_label=args.outer_label,
+                            inner_label=args.inner_label, radius=args.radius,
+                            min_neighbours=args.min_neighbours):
+        print(f"graspsel select: no grasp: {reason}", file=sys.stderr)
     return 0

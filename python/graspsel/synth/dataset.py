@@ -12,11 +12,16 @@ from typing import Any
 import numpy as np
 
 from graspsel._optional import require
-from graspsel.io import atomic_write
+from graspsel.io import atomic_write, dumps, write_json
 from graspsel.synth.scene import GENERATOR_VERSION, Scene, generate_scene
 
 # The paper's split: 150 training and 200 test frames out of 350.
 TRAIN_FRACTION = 150 / 350
+# The dataset's own record, at its root: the options every scene was generated with.
+DATASET_FILE = "dataset.json"
+# Generation option -> the `graspsel synth` flag that sets it, for messages.
+_FLAGS = {"seed": "--seed", "size": "--size", "drape_steps": "--drape-steps",
+          "generator_version": "the generator version"}
 
 
 def scene_seed(seed: int, index: int) -> int:
@@ -64,7 +69,7 @@ def write_scene(out: Path, name: str, scene: Scene, meta: dict[str, Any]) -> Non
     _atomic_bytes(out / "rgb" / f"{name}.png", _png(scene.rgb[..., ::-1]))  # cv2 writes BGR
     _atomic_bytes(out / "depth" / f"{name}.png", _png(scene.depth))
     _atomic_bytes(out / "label" / f"{name}.png", _png(scene.label))
-    text = json.dumps(meta, indent=2, sort_keys=True) + "\n"
+    text = dumps(meta, sort_keys=True) + "\n"
     _atomic_bytes(out / "meta" / f"{name}.json", text.encode())
 
 
@@ -110,7 +115,11 @@ def write_dataset(
     if not 0.0 <= train_fraction <= 1.0:
         raise ValueError(f"train_fraction must be in [0, 1], got {train_fraction}")
     out = Path(out)
+    options = generation_options(seed, size, drape_steps)
+    _check_same_options(out, options)
     out.mkdir(parents=True, exist_ok=True)
+    write_json(out / DATASET_FILE, {"generator": "graspsel synth", "options": options},
+               sort_keys=True)
     todo = [
         (str(out), i, int(seed), (int(size[0]), int(size[1])), int(drape_steps))
         for i in range(count)
@@ -141,6 +150,55 @@ def write_dataset(
     for key, items in split.items():
         _atomic_bytes(out / f"{key}.txt", "".join(f"{n}\n" for n in items).encode())
     return split
+
+
+def generation_options(seed: int, size: tuple[int, int], drape_steps: int) -> dict[str, Any]:
+    """What decides a scene's bytes besides its index: a dataset holds one set of these."""
+    return {"generator_version": GENERATOR_VERSION, "seed": int(seed),
+            "size": [int(size[0]), int(size[1])], "drape_steps": int(drape_steps)}
+
+
+def _stored_options(out: Path) -> dict[str, Any] | None:
+    """The options the dataset in ``out`` was made with: its dataset.json, or for a dataset
+    written before dataset.json existed, its first scene's JSON; None for a new folder."""
+    record = out / DATASET_FILE
+    if record.exists():
+        try:
+            options = json.loads(record.read_text()).get("options")
+        except (json.JSONDecodeError, AttributeError):
+            options = None
+        if not isinstance(options, dict):
+            raise ValueError(f"--out: {record}: not a graspsel synth dataset record; "
+                             "remove it or use a new --out folder")
+        return options
+    for meta in sorted((out / "meta").glob("*.json")):
+        try:
+            data = json.loads(meta.read_text())
+        except json.JSONDecodeError:
+            continue  # a scene cut short: regenerated anyway
+        params = data.get("params", {})
+        return {"generator_version": data.get("generator_version"),
+                "seed": data.get("dataset_seed"), "size": list(params.get("size", [])),
+                "drape_steps": params.get("drape_steps")}
+    return None
+
+
+def _check_same_options(out: Path, options: dict[str, Any]) -> None:
+    """Refuse to extend a dataset made with other generation options: its scenes would mix
+    two distributions (say 3 and 90 drape steps) under one name."""
+    stored = _stored_options(out)
+    if stored is None:
+        return
+    differ = [k for k in options if stored.get(k) != options[k]]
+    if differ:
+        had = ", ".join(f"{_FLAGS[k]} {_show(stored.get(k))}" for k in differ)
+        asked = ", ".join(f"{_FLAGS[k]} {_show(options[k])}" for k in differ)
+        raise ValueError(f"--out: {out}: holds a dataset made with {had}, not {asked}; run "
+                         "with the same options to extend it, or write to a new --out folder")
+
+
+def _show(value: Any) -> str:
+    return " ".join(str(v) for v in value) if isinstance(value, list) else str(value)
 
 
 def _complete(out: Path, name: str, seed: int, size: tuple[int, int]) -> bool:
