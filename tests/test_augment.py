@@ -248,6 +248,22 @@ def test_colour_output_stays_in_unit_range():
     torch.testing.assert_close(y.detach(), torch.tensor([0.25, 0.0, 0.3, 1.0, 0.8, 0.5]))
 
 
+def test_nonsaturating_loss_matches_its_definition():
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(2, 4, 5, 5, generator=g)
+    label = torch.randint(0, 4, (2, 5, 5), generator=g)
+    label[0, 0] = IGNORE_INDEX
+    weight = torch.tensor([0.5, 2.0, 1.0, 3.0])
+    p = logits.softmax(1).gather(1, label.clamp(max=3).unsqueeze(1)).squeeze(1)
+    valid = label != IGNORE_INDEX
+    per_pixel = -torch.log(1 - p)
+    w = weight[label.clamp(max=3)] * valid
+    got = functional.nonsaturating_adversarial_loss(logits, label, weight=weight)
+    torch.testing.assert_close(got, (per_pixel * w).sum() / w.sum())
+    got = functional.nonsaturating_adversarial_loss(logits, label)
+    torch.testing.assert_close(got, per_pixel[valid].mean())
+
+
 # ------------------------------------------------------------------ the two steps
 
 
@@ -321,7 +337,7 @@ def test_augmenter_steps_increase_target_loss_on_fixed_model():
                 losses.append(float(ce(model(r, d), lab)))
         return sum(losses) / len(losses)
 
-    aug = AdversarialAugmenter(lr=0.01, generator=0)
+    aug = AdversarialAugmenter(lr=0.01, class_weights=[1.0, 2.0, 2.0, 1.0], generator=0)
     start = target_loss(aug)
     assert start < 0.1  # the model fits the clean data
     for _ in range(15):
@@ -471,6 +487,8 @@ def test_bad_input_is_named():
         AdversarialAugmenter(depth_interp="cubic")
     with pytest.raises(TypeError, match="generator"):
         AdversarialAugmenter(generator="seed")
+    with pytest.raises(ValueError, match="class_weights"):
+        AdversarialAugmenter(class_weights=[1.0, -1.0])
     aug = AdversarialAugmenter(generator=0)
     rgb, depth, label = batch(2)
     with pytest.raises(ValueError, match="depth"):

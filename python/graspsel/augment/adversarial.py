@@ -186,6 +186,9 @@ class AdversarialAugmenter(nn.Module):
         depth_interp: ``"bilinear"`` (validity-aware, differentiable) or ``"nearest"``.
         adversarial: ``"nonsaturating"`` (minimise ``-log(1 - p_y)``, TeachAugment's form) or
             ``"negative"`` (minimise ``-loss_fn``) for the target model's term.
+        class_weights: optional per-class weights of the non-saturating term (pass the
+            trainer's cross-entropy weights, so that rare classes count there as they do in
+            training); the ``"negative"`` form uses ``loss_fn`` and its weights instead.
         adv_weight: weight of the target model's (adversarial) term.
         teacher_weight: weight of the teacher's segmentation loss.
         color_weight: weight of the colour-distribution penalty.
@@ -213,6 +216,7 @@ class AdversarialAugmenter(nn.Module):
         depth_unit_range: bool = False,
         depth_interp: str = "bilinear",
         adversarial: str = "nonsaturating",
+        class_weights: Sequence[float] | None = None,
         adv_weight: float = 1.0,
         teacher_weight: float = 1.0,
         color_weight: float = 10.0,
@@ -234,6 +238,11 @@ class AdversarialAugmenter(nn.Module):
         if adversarial not in ("nonsaturating", "negative"):
             raise ValueError(f"adversarial: expected 'nonsaturating' or 'negative', got "
                              f"{adversarial!r}")
+        if class_weights is not None and (
+                len(class_weights) == 0
+                or any(not (math.isfinite(c) and c >= 0) for c in class_weights)):
+            raise ValueError(f"class_weights: expected non-negative finite weights, got "
+                             f"{class_weights}")
         if lr <= 0:
             raise ValueError(f"lr: must be > 0, got {lr}")
         for name, value in (("swd_directions", swd_directions), ("swd_pixels", swd_pixels),
@@ -258,6 +267,7 @@ class AdversarialAugmenter(nn.Module):
             "depth_jitter": bool(depth_jitter), "depth_scale": float(depth_scale),
             "depth_shift": float(depth_shift), "depth_unit_range": bool(depth_unit_range),
             "depth_interp": depth_interp, "adversarial": adversarial,
+            "class_weights": None if class_weights is None else [float(c) for c in class_weights],
             "adv_weight": float(adv_weight), "teacher_weight": float(teacher_weight),
             "color_weight": float(color_weight), "swd_directions": int(swd_directions),
             "swd_pixels": int(swd_pixels),
@@ -474,7 +484,10 @@ class AdversarialAugmenter(nn.Module):
             logits = model(rgb_a, depth_a)
             target_loss = loss_fn(logits, label_a)
             if cfg["adversarial"] == "nonsaturating":
-                adv = AF.nonsaturating_adversarial_loss(logits, label_a)
+                weights = cfg["class_weights"]
+                adv = AF.nonsaturating_adversarial_loss(
+                    logits, label_a,
+                    weight=None if weights is None else torch.tensor(weights))
             else:
                 adv = -target_loss
             teacher_loss = loss_fn(tmodule(rgb_a, depth_a), label_a)

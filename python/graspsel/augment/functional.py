@@ -135,7 +135,8 @@ def sliced_wasserstein(x: Tensor, y: Tensor, directions: Tensor) -> Tensor:
 
 
 def nonsaturating_adversarial_loss(logits: Tensor, label: Tensor,
-                                   ignore_index: int = IGNORE_INDEX) -> Tensor:
+                                   ignore_index: int = IGNORE_INDEX,
+                                   weight: Tensor | None = None) -> Tensor:
     """``mean(-log(1 - p_y))`` over labelled pixels: minimising it pushes the probability of the
     true class down, i.e. the model's cross-entropy up, with a gradient that does not vanish when
     the model is already fooled (TeachAugment's non-saturating form of ``-CE``).
@@ -144,11 +145,15 @@ def nonsaturating_adversarial_loss(logits: Tensor, label: Tensor,
         logits: (N, K, H, W).
         label: (N, H, W) int64.
         ignore_index: label skipped.
+        weight: optional (K,) class weights; the mean is then weighted as cross-entropy's is
+            (sum of w_y·loss over sum of w_y).
     """
     valid = label != ignore_index
     target = torch.where(valid, label, torch.zeros_like(label))
     logp = F.log_softmax(logits.float(), dim=1).gather(1, target.unsqueeze(1)).squeeze(1)
     # log(1 - p) = log(-expm1(log p)); clamp keeps it finite when p -> 1.
     loss = -torch.log((-torch.expm1(logp)).clamp(min=1e-6))
-    loss = loss * valid
-    return loss.sum() / valid.sum().clamp(min=1)
+    w = valid.to(loss.dtype)
+    if weight is not None:
+        w = w * weight.to(loss.device, loss.dtype)[target]
+    return (loss * w).sum() / w.sum().clamp(min=1e-12)
