@@ -130,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     if args.overlay:
         from graspsel.overlay import write_overlay
 
-        write_overlay(args.overlay, mask, report.grasps)
+        write_overlay(args.overlay, mask, report.grasps, camera=camera, T_base_camera=transform)
     n = len(report.grasps)
     print(f"graspsel select: {n} grasp(s)" + (f", written to {args.out}" if args.out else ""),
           file=sys.stderr)
