@@ -109,7 +109,8 @@ def test_closed_form_eigenvectors_match_eigh():
     rng = np.random.default_rng(0)
     a = rng.normal(size=(500, 3, 3))
     m = a @ a.transpose(0, 2, 1)
-    v = hha_mod._smallest_eigenvectors(m)
+    v = hha_mod._smallest_eigenvectors(m[:, 0, 0], m[:, 1, 1], m[:, 2, 2], m[:, 0, 1],
+                                       m[:, 0, 2], m[:, 1, 2])
     ref = np.linalg.eigh(m)[1][..., :, 0]
     np.testing.assert_allclose(np.abs((v * ref).sum(-1)), 1.0, atol=1e-9)
 

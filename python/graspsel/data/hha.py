@@ -86,33 +86,39 @@ def point_cloud(depth_m: Any, K: Any) -> tuple[np.ndarray, np.ndarray]:
     return points, valid
 
 
-def _smallest_eigenvectors(m: np.ndarray) -> np.ndarray:
-    """Unit eigenvectors of the smallest eigenvalue of symmetric 3x3 matrices (..., 3, 3), in
-    closed form (trigonometric eigenvalues, then the widest cross product of two rows of
-    M - lambda I): several times faster than a batched ``eigh`` on a whole frame."""
-    a00, a11, a22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
-    a01, a02, a12 = m[..., 0, 1], m[..., 0, 2], m[..., 1, 2]
+def _smallest_eigenvectors(a00: np.ndarray, a11: np.ndarray, a22: np.ndarray, a01: np.ndarray,
+                           a02: np.ndarray, a12: np.ndarray) -> np.ndarray:
+    """Unit eigenvectors (..., 3) of the smallest eigenvalue of the symmetric 3x3 matrices with
+    these entries, in closed form (trigonometric eigenvalues, then the longest cross product of
+    two rows of M - lambda I), component by component: several times faster than a batched
+    ``eigh`` on a whole frame. NaN where all three cross products vanish."""
     q = (a00 + a11 + a22) / 3.0
+    d0, d1, d2 = a00 - q, a11 - q, a22 - q
     p1 = a01 * a01 + a02 * a02 + a12 * a12
-    p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
-    p = np.sqrt(p2 / 6.0)
-    safe = np.where(p > 0, p, 1.0)
-    b00, b11, b22 = (a00 - q) / safe, (a11 - q) / safe, (a22 - q) / safe
-    b01, b02, b12 = a01 / safe, a02 / safe, a12 / safe
-    det = (b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02)
-           + b02 * (b01 * b12 - b11 * b02))
+    p = np.sqrt((d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1) / 6.0)
+    inv = 1.0 / np.where(p > 0, p, 1.0)
+    # det((M - qI) / p) / 2 = cos(3 phi)
+    det = (d0 * (d1 * d2 - a12 * a12) - a01 * (a01 * d2 - a12 * a02)
+           + a02 * (a01 * a12 - d1 * a02)) * inv**3
     phi = np.arccos(np.clip(det / 2.0, -1.0, 1.0)) / 3.0
     lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-    r0 = np.stack([a00 - lam, a01, a02], -1)
-    r1 = np.stack([a01, a11 - lam, a12], -1)
-    r2 = np.stack([a02, a12, a22 - lam], -1)
-    c = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], -2)
-    norms = np.linalg.norm(c, axis=-1)
-    best = np.argmax(norms, axis=-1)
-    vec = np.take_along_axis(c, best[..., None, None], axis=-2)[..., 0, :]
-    n = np.take_along_axis(norms, best[..., None], axis=-1)
+    b00, b11, b22 = a00 - lam, a11 - lam, a22 - lam
+    # Cross products of the rows (r0 x r1, r0 x r2, r1 x r2) of the singular M - lambda I.
+    c = (
+        (a01 * a12 - a02 * b11, a02 * a01 - b00 * a12, b00 * b11 - a01 * a01),
+        (a01 * b22 - a02 * a12, a02 * a02 - b00 * b22, b00 * a12 - a01 * a02),
+        (b11 * b22 - a12 * a12, a12 * a02 - a01 * b22, a01 * a12 - b11 * a02),
+    )
+    n2 = [x * x + y * y + z * z for x, y, z in c]
+    use1 = n2[1] > n2[0]
+    best = [np.where(use1, c[1][k], c[0][k]) for k in range(3)]
+    best_n2 = np.maximum(n2[0], n2[1])
+    use2 = n2[2] > best_n2
+    best = [np.where(use2, c[2][k], best[k]) for k in range(3)]
+    best_n2 = np.maximum(best_n2, n2[2])
     with np.errstate(invalid="ignore", divide="ignore"):
-        return vec / n
+        scale = 1.0 / np.sqrt(best_n2)
+        return np.stack([b * scale for b in best], -1)
 
 
 def _window_normals(points: np.ndarray, valid: np.ndarray, radius: int,
@@ -132,21 +138,19 @@ def _window_normals(points: np.ndarray, valid: np.ndarray, radius: int,
     # Centre the coordinates on the frame's mean point: the covariance is a difference of large
     # sums, and smaller numbers keep it exact to more digits.
     centre = points[valid].mean(axis=0) if valid.any() else np.zeros(3)
-    p = (points - centre) * w[..., None]
+    p = [(points[..., i] - centre[i]) * w for i in range(3)]
     count = box(w)
-    safe = np.maximum(count, 1.0)
-    sums = [box(p[..., i]) for i in range(3)]
-    cov = np.empty((*count.shape, 3, 3))
+    inv = 1.0 / np.maximum(count, 1.0)
+    sums = [box(x) for x in p]
+    cov = {}
     for i in range(3):
         for j in range(i, 3):
-            c = box(p[..., i] * p[..., j]) - sums[i] * sums[j] / safe
-            cov[..., i, j] = c
-            cov[..., j, i] = c
-    normals = _smallest_eigenvectors(cov)
+            cov[i, j] = box(p[i] * p[j]) - sums[i] * sums[j] * inv
+    normals = _smallest_eigenvectors(cov[0, 0], cov[1, 1], cov[2, 2], cov[0, 1], cov[0, 2],
+                                     cov[1, 2])
     # Towards the camera: the normal and the viewing ray of the window's centroid point apart.
-    centroid = np.stack(sums, -1) / safe[..., None] + centre
-    flip = np.einsum("...i,...i->...", normals, centroid) > 0
-    normals[flip] *= -1.0
+    facing = sum(normals[..., i] * (sums[i] * inv + centre[i]) for i in range(3))
+    normals *= np.where(facing > 0, -1.0, 1.0)[..., None]
     normals[count < MIN_POINTS] = np.nan
     return normals
 
@@ -190,6 +194,13 @@ def _gravity_from_normals(normals: np.ndarray) -> np.ndarray:
     return down / np.linalg.norm(down)
 
 
+def _gravity(points: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    # The wide-window normals only feed 3x3 sums: fitting them on every second row and column
+    # with half the window radius covers the same neighbourhoods at a quarter of the work.
+    sub = (slice(None, None, 2), slice(None, None, 2))
+    return _gravity_from_normals(_window_normals(points[sub], valid[sub], GRAVITY_RADIUS // 2))
+
+
 def gravity_direction(depth_m: Any, K: Any) -> np.ndarray:
     """The direction of gravity (pointing down) in the camera frame, a unit 3-vector, estimated
     as Gupta et al. 2014 do: start from the camera's y axis; take the normals within 45 degrees
@@ -202,8 +213,7 @@ def gravity_direction(depth_m: Any, K: Any) -> np.ndarray:
         K: intrinsics (see :func:`intrinsics`).
     """
     points, valid = point_cloud(depth_m, K)
-    # The wide-window normals only feed a 3x3 sum, so every second pixel is plenty.
-    return _gravity_from_normals(_window_normals(points, valid, GRAVITY_RADIUS, stride=2))
+    return _gravity(points, valid)
 
 
 def hha(depth_m: Any, K: Any, *, gravity: Any = None) -> np.ndarray:
@@ -226,7 +236,7 @@ def hha(depth_m: Any, K: Any, *, gravity: Any = None) -> np.ndarray:
     points, valid = point_cloud(depth_m, K)
     depth = points[..., 2]
     if gravity is None:
-        down = _gravity_from_normals(_window_normals(points, valid, GRAVITY_RADIUS, stride=2))
+        down = _gravity(points, valid)
     else:
         down = np.asarray(gravity, dtype=np.float64).reshape(-1)
         if down.shape != (3,) or not np.isfinite(down).all() or np.linalg.norm(down) == 0:
