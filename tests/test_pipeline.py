@@ -285,3 +285,97 @@ def test_real_kinect_frames_run_through_the_pipeline(real_data, tiny):
             assert g.depth == pytest.approx(np.mean(near), abs=1e-5), name
             assert np.isfinite(g.pose).all()
         assert len(r2.grasps) == 2 or r2.note, name
+
+
+# `graspsel grasp` on image files.
+
+
+class CollarSegmenter:
+    num_classes = 4
+
+    def predict(self, rgb, depth, *, return_probs=False):
+        return collar_example(rgb.shape[:2]).mask
+
+
+def write_frame(tmp_path, scene, T=None):
+    import json
+
+    rgb = np.random.default_rng(1).integers(0, 256, (*scene.mask.shape, 3), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "rgb.png"), rgb[..., ::-1])
+    cv2.imwrite(str(tmp_path / "depth.png"), scene.depth)
+    cam = {**scene.camera.to_dict(), "depth_scale": 0.001}
+    if T is not None:
+        cam["T_base_camera"] = np.asarray(T).tolist()
+    (tmp_path / "camera.json").write_text(json.dumps(cam))
+    return rgb, ["--rgb", str(tmp_path / "rgb.png"), "--depth", str(tmp_path / "depth.png"),
+                 "--camera", str(tmp_path / "camera.json")]
+
+
+def test_grasp_command_on_files_matches_select(tmp_path, monkeypatch, scene):
+    import json
+
+    from graspsel import cli
+    from graspsel.commands import grasp as grasp_cmd
+
+    T = graspsel.default_T_base_camera()
+    T[:3, 3] = [0.1, -0.2, 0.9]
+    _, files = write_frame(tmp_path, scene, T)
+    monkeypatch.setattr(grasp_cmd, "_segmenter", lambda args: CollarSegmenter())
+    out, png = tmp_path / "g.json", tmp_path / "o.png"
+    assert cli.main(["grasp", *files, "--out", str(out), "--overlay", str(png)]) == 0
+    d = json.loads(out.read_text())
+    want = graspsel.select(scene.mask, scene.depth, camera=scene.camera, T_base_camera=T)
+    assert [tuple(g["pixel"]) for g in d["grasps"]] == [g.pixel for g in want]
+    np.testing.assert_allclose([g["point_base"] for g in d["grasps"]],
+                               [g.point_base for g in want], atol=1e-6)
+    assert d["camera"] == scene.camera.to_dict() and d["note"] == ""
+    assert cv2.imread(str(png)).shape == (*scene.mask.shape, 3)
+    # --T-base-camera overrides the camera file's transform.
+    (tmp_path / "T.json").write_text(json.dumps({"T_base_camera": np.eye(4).tolist()}))
+    assert cli.main(["grasp", *files, "--T-base-camera", str(tmp_path / "T.json"),
+                     "--out", str(out)]) == 0
+    d2 = json.loads(out.read_text())
+    np.testing.assert_allclose(d2["grasps"][0]["point_base"], d2["grasps"][0]["point_camera"])
+
+
+def test_grasp_command_with_a_checkpoint(tmp_path, scene, tiny, capsys):
+    import json
+
+    from graspsel import cli
+    from graspsel.checkpoint import default_normalization, save_checkpoint
+
+    model = tiny.module.model
+    ckpt = save_checkpoint(tmp_path / "m.pt", model_name=model.registry_name,
+                           model_kwargs=model.registry_kwargs, state_dict=model.state_dict(),
+                           normalization=default_normalization())
+    rgb, files = write_frame(tmp_path, scene)
+    assert cli.main(["grasp", *files, "--checkpoint", str(ckpt)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    want = Pipeline(tiny).grasps(rgb, scene.depth)
+    assert d["mask"]["pixels"] == want.to_dict()["mask"]["pixels"]
+    assert len(d["grasps"]) == len(want.grasps)
+
+
+def test_grasp_command_errors_are_one_line_and_write_nothing(tmp_path, monkeypatch, scene,
+                                                             capsys):
+    from graspsel import cli
+    from graspsel.segmenter import Segmenter
+
+    def missing(device=None):
+        raise FileNotFoundError("no weights here")
+
+    monkeypatch.setattr(Segmenter, "default", staticmethod(missing), raising=False)
+    _, files = write_frame(tmp_path, scene)
+    out = tmp_path / "g.json"
+    cases = [
+        (files[:4], "--camera: required"),
+        ([*files, "--overlay", str(tmp_path / "o.xyz")], "--overlay: "),
+        ([*files, "--checkpoint", str(tmp_path / "none.pt")], "--checkpoint: no such file"),
+        (files, "--checkpoint: not given, and segmenter: no shipped model found (no weights"),
+        ([*files, "--rgb-topic", "/x"], "--rgb-topic: only with --bag"),
+    ]
+    for argv, message in cases:
+        assert cli.main(["grasp", *argv, "--out", str(out)]) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith(f"graspsel grasp: error: {message}") and err.count("\n") == 1, err
+        assert not out.exists()

@@ -107,7 +107,7 @@ def _segmenter(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
         try:
             seg = Segmenter.from_checkpoint(args.checkpoint, device=args.device)
         except FileNotFoundError:
-            raise FileNotFoundError(f"--checkpoint: no such file {args.checkpoint}") from None
+            raise FileNotFoundError(f"--checkpoint: {args.checkpoint}: no such file") from None
         except (ValueError, KeyError, RuntimeError) as exc:
             raise ValueError(f"--checkpoint: {args.checkpoint}: {exc}") from None
         return seg, {"source": "checkpoint", "checkpoint": str(args.checkpoint),
@@ -127,17 +127,21 @@ def _segmenter(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
                  "exact_labels": False, "note": ""}
 
 
-def _check_model(pipe: Any) -> None:
+def _check_model(segmenter: Any, name: str) -> None:
     """One small forward pass, so a checkpoint that cannot segment fails before the scene."""
     import numpy as np
 
+    from graspsel.pipeline import Pipeline
+
     rgb = np.full((32, 32, 3), 128, np.uint8)
     depth = np.full((32, 32), 0.8, np.float32)
-    hha = np.full((32, 32, 3), 128, np.uint8) if pipe.depth_channels == 3 else None
     try:
+        pipe = Pipeline(segmenter)
+        hha = np.full((32, 32, 3), 128, np.uint8) if pipe.depth_channels == 3 else None
         pipe._segment(rgb, depth, hha, False)
     except (ValueError, TypeError, RuntimeError) as exc:
-        raise ValueError(f"--checkpoint: the model cannot segment a frame: {exc}") from None
+        raise ValueError(f"--checkpoint: {name}: the model cannot segment a frame: {exc}"
+                         ) from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -155,9 +159,8 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     segmenter, source = _segmenter(args)
     oracle = isinstance(segmenter, _ExactLabels)
-    # The scene's camera is not known yet; a camera-less pipeline checks the model alone.
     if not oracle:
-        _check_model(Pipeline(segmenter))
+        _check_model(segmenter, args.checkpoint or "the shipped model")
     t_load = time.perf_counter() - t_start
 
     t0 = time.perf_counter()

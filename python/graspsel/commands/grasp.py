@@ -1,0 +1,265 @@
+"""`graspsel grasp`: two grasp poses from RGB-D frames on disk or in a ROS bag."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "grasp",
+        help="segment RGB-D frames (image files or a ROS bag) and choose the two grasps",
+        description=(
+            "Segment an RGB-D frame with the shipped model (or --checkpoint) and choose one "
+            "grasp per collar side. Either one frame (--rgb, --depth, --camera) or every frame "
+            "of a ROS 1 / ROS 2 bag (--bag, --rgb-topic, --depth-topic; one JSON line a frame)."
+        ),
+    )
+    p.add_argument("--rgb", help="colour image (PNG/JPEG), registered with the depth")
+    p.add_argument("--depth", help="depth image: 16-bit PNG in sensor units, or .npy (integer "
+                   "units or float metres)")
+    p.add_argument("--camera", help="camera JSON (fx, fy, cx, cy or K; optional T_base_camera, "
+                   "depth_scale); with --bag it replaces --camera-info-topic")
+    p.add_argument("--bag", help="a ROS 1 .bag, or a ROS 2 bag folder, .mcap or .db3")
+    p.add_argument("--rgb-topic", help="with --bag: sensor_msgs/Image colour topic")
+    p.add_argument("--depth-topic", help="with --bag: sensor_msgs/Image depth topic "
+                   "(16UC1 mm or 32FC1 m), registered to the colour camera")
+    p.add_argument("--camera-info-topic", help="with --bag: the colour camera's CameraInfo")
+    p.add_argument("--max-dt", type=float, help="with --bag: largest time between a colour "
+                   "and its depth image, seconds (default 0.015)")
+    p.add_argument("--out-bag", help="with --bag: write the grasps as geometry_msgs/PoseStamped "
+                   "(a .bag path: ROS 1; otherwise a ROS 2 bag folder)")
+    p.add_argument("--out-bag-storage", choices=["mcap", "sqlite3"], default="mcap",
+                   help="ROS 2 storage of --out-bag")
+    p.add_argument("--base-frame", default="base", help="frame_id of the poses in --out-bag")
+    p.add_argument("--checkpoint", help="segment with this checkpoint instead of the shipped "
+                   "model")
+    p.add_argument("--device", default="cpu", help="torch device for the model")
+    p.add_argument("--T-base-camera", dest="T_base_camera",
+                   help="JSON: a 4x4 matrix, or an object with 'T_base_camera'")
+    p.add_argument("--depth-scale", type=float, help="metres per unit of integer depth "
+                   "(default: the camera file's, else 0.001)")
+    p.add_argument("--radius", type=int, default=3, help="flatness window half-width")
+    p.add_argument("--min-neighbours", type=int, help="default 2*radius")
+    p.add_argument("--flatness", choices=["paper", "circular"], default="paper")
+    p.add_argument("--out", help="write the result here: JSON, or JSON Lines with --bag "
+                   "(default: standard output)")
+    p.add_argument("--overlay", help="single frame: write a picture of the predicted mask "
+                   "with the grasps")
+    p.set_defaults(func=run)
+
+
+def _read_T(path: str) -> Any:
+    import numpy as np
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"--T-base-camera: no such file {p}")
+    try:
+        data = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"--T-base-camera: {p} is not valid JSON ({exc})") from None
+    if isinstance(data, dict):
+        if "T_base_camera" not in data:
+            raise ValueError(f"--T-base-camera: {p} has no 'T_base_camera'")
+        data = data["T_base_camera"]
+    try:
+        T = np.asarray(data, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"--T-base-camera: {p} must hold a 4x4 list of numbers") from None
+    if T.shape != (4, 4):
+        raise ValueError(f"--T-base-camera: {p} holds a {T.shape} array, not 4x4")
+    return T
+
+
+def _read_rgb(path: str) -> Any:
+    from graspsel._optional import require
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"--rgb: no such file {p}")
+    cv2 = require("cv2")
+    img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"--rgb: OpenCV cannot read {p} as an image")
+    return img[..., ::-1].copy()
+
+
+def _segmenter(args: argparse.Namespace) -> Any:
+    """The segmenter, loaded once for every frame; a missing shipped model names the flag."""
+    if args.checkpoint:
+        if not Path(args.checkpoint).is_file():
+            raise FileNotFoundError(f"--checkpoint: no such file {args.checkpoint}")
+        from graspsel.segmenter import Segmenter
+
+        try:
+            return Segmenter.from_checkpoint(args.checkpoint, device=args.device)
+        except (ValueError, KeyError, RuntimeError) as exc:
+            raise ValueError(f"--checkpoint: {args.checkpoint}: {exc}") from None
+    from graspsel.pipeline import _default_segmenter
+
+    try:
+        return _default_segmenter(args.device)
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(f"--checkpoint: not given, and {exc}") from None
+
+
+def _select_options(args: argparse.Namespace) -> dict[str, Any]:
+    return {"radius": args.radius, "min_neighbours": args.min_neighbours,
+            "flatness": args.flatness}
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.bag:
+        clash = [f for f, v in (("--rgb", args.rgb), ("--depth", args.depth),
+                                ("--overlay", args.overlay)) if v]
+        if clash:
+            raise ValueError(f"{clash[0]}: not with --bag (frames come from the bag's topics)")
+        return _run_bag(args)
+    for flag, value in (("--rgb", args.rgb), ("--depth", args.depth), ("--camera", args.camera)):
+        if not value:
+            raise ValueError(f"{flag}: required (or --bag with --rgb-topic and --depth-topic)")
+    bag_only = [f for f, v in (("--rgb-topic", args.rgb_topic), ("--depth-topic",
+                               args.depth_topic), ("--camera-info-topic",
+                               args.camera_info_topic), ("--out-bag", args.out_bag),
+                               ("--max-dt", args.max_dt)) if v is not None]
+    if bag_only:
+        raise ValueError(f"{bag_only[0]}: only with --bag")
+    return _run_files(args)
+
+
+def _camera_file(args: argparse.Namespace) -> tuple[Any, Any, float | None]:
+    from graspsel.io import read_camera
+
+    camera, T, scale = read_camera(args.camera)
+    if args.T_base_camera:
+        T = _read_T(args.T_base_camera)
+    return camera, T, scale
+
+
+def _run_files(args: argparse.Namespace) -> int:
+    from graspsel.io import read_array, write_json
+    from graspsel.pipeline import Pipeline
+
+    if args.overlay:
+        from graspsel.overlay import check_overlay_path
+
+        check_overlay_path(args.overlay, "--overlay")
+    rgb = _read_rgb(args.rgb)
+    depth = read_array(args.depth, "--depth")
+    camera, T, file_scale = _camera_file(args)
+    scale = args.depth_scale if args.depth_scale is not None else file_scale
+    pipe = Pipeline(_segmenter(args), camera=camera, T_base_camera=T,
+                    depth_scale=0.001 if scale is None else scale, **_select_options(args))
+    result = pipe.grasps(rgb, depth)
+    out = {"rgb": str(args.rgb), "depth": str(args.depth), "camera": camera.to_dict(),
+           **result.to_dict()}
+    if args.out:
+        write_json(args.out, out)
+    else:
+        json.dump(out, sys.stdout, indent=2, allow_nan=False)
+        sys.stdout.write("\n")
+    if args.overlay:
+        from graspsel.overlay import write_overlay
+
+        write_overlay(args.overlay, result.mask, result.grasps, background=rgb, camera=camera,
+                      T_base_camera=T, title="predicted mask")
+    n = len(result.grasps)
+    print(f"graspsel grasp: {n} grasp(s)" + (f", written to {args.out}" if args.out else ""),
+          file=sys.stderr)
+    if result.note:
+        print(f"graspsel grasp: {result.note}", file=sys.stderr)
+    return 0
+
+
+_BAG_ARGS = {"rgb_topic": "--rgb-topic", "depth_topic": "--depth-topic",
+             "camera_info_topic": "--camera-info-topic", "out_bag": "--out-bag",
+             "bag:": "--bag:", "max_dt": "--max-dt"}
+
+
+def _flag_message(exc: Exception) -> str:
+    """A bag module message with its argument named as the command's flag."""
+    text = str(exc)
+    for name, flag in _BAG_ARGS.items():
+        if text.startswith(name):
+            return flag + text[len(name):]
+    return text
+
+
+def _run_bag(args: argparse.Namespace) -> int:
+    from graspsel import bag as bagio
+    from graspsel.io import atomic_write
+    from graspsel.pipeline import Pipeline
+
+    for flag, value in (("--rgb-topic", args.rgb_topic), ("--depth-topic", args.depth_topic)):
+        if not value:
+            raise ValueError(f"{flag}: required with --bag")
+    if not Path(args.bag).exists():
+        raise FileNotFoundError(f"--bag: no such file or folder {args.bag}")
+    if not args.camera and not args.camera_info_topic:
+        raise ValueError("--camera-info-topic: give it or --camera (the colour camera's "
+                         "intrinsics)")
+    max_dt = bagio.DEFAULT_MAX_DT if args.max_dt is None else args.max_dt
+    if not max_dt >= 0:
+        raise ValueError(f"--max-dt: must be non-negative seconds, got {args.max_dt}")
+    camera = T = file_scale = None
+    if args.camera:
+        camera, T, file_scale = _camera_file(args)
+    elif args.T_base_camera:
+        T = _read_T(args.T_base_camera)
+    segmenter = _segmenter(args)
+    options = _select_options(args)
+    pipes: dict[Any, Any] = {}
+
+    def pipeline(cam: Any, scale: float | None) -> Any:
+        # One Pipeline per (camera, depth scale): CameraInfo rarely changes within a bag.
+        key = (None if cam is None else tuple(cam.to_dict().values()), scale)
+        if key not in pipes:
+            pipes[key] = Pipeline(segmenter, camera=cam, T_base_camera=T,
+                                  depth_scale=0.001 if scale is None else scale, **options)
+        return pipes[key]
+
+    n_frames = n_two = 0
+    try:
+        with ExitStack() as stack:
+            writer = None
+            if args.out_bag:
+                writer = stack.enter_context(bagio.PoseBagWriter(
+                    args.out_bag, frame_id=args.base_frame, storage=args.out_bag_storage))
+            stream = (stack.enter_context(atomic_write(args.out, "w")) if args.out
+                      else sys.stdout)
+            for frame in bagio.read_frames(args.bag, args.rgb_topic, args.depth_topic,
+                                           None if args.camera else args.camera_info_topic,
+                                           max_dt=max_dt):
+                line: dict[str, Any] = {"frame": frame.index, "stamp": frame.stamp,
+                                        "frame_id": frame.frame_id}
+                if frame.depth is None:
+                    line.update(grasps=[], skipped=frame.note)
+                else:
+                    cam = camera if camera is not None else frame.camera
+                    # The flag's or the camera file's scale for 16-bit depth, else REP 118 mm.
+                    scale = args.depth_scale or file_scale or frame.depth_scale
+                    result = pipeline(cam, scale if frame.depth.dtype.kind == "u" else None
+                                      ).grasps(frame.rgb, frame.depth)
+                    line.update(depth_stamp=frame.depth_stamp,
+                                dt=(frame.depth_stamp - frame.stamp) / 1e9,
+                                camera=None if cam is None else cam.to_dict(),
+                                **result.to_dict())
+                    n_two += len(result.grasps) == 2
+                    if writer is not None:
+                        for g in result.grasps:
+                            writer.write(frame.stamp, g)
+                stream.write(json.dumps(line, allow_nan=False) + "\n")
+                n_frames += 1
+    except (ValueError, TypeError) as exc:
+        kind = TypeError if isinstance(exc, TypeError) else ValueError
+        raise kind(_flag_message(exc)) from None
+    print(f"graspsel grasp: {n_frames} frame(s), {n_two} with two grasps"
+          + (f", written to {args.out}" if args.out else "")
+          + (f"; poses in {args.out_bag}" if args.out_bag else ""), file=sys.stderr)
+    return 0
