@@ -213,6 +213,25 @@ def test_depth_copied_and_linked(setup, tmp_path, capsys):
                                   depth)
 
 
+def test_hha_written_from_depth(setup, tmp_path, capsys):
+    _src, out, run = setup
+    ddir = tmp_path / "depth"
+    ddir.mkdir()
+    yy, xx = np.mgrid[0:H, 0:W]
+    depth = (1500 + 10 * yy + 3 * xx).astype(np.uint16)  # a tilted plane, mm
+    for name in ("good1", "good2"):
+        cv2.imwrite(str(ddir / f"{name}.png"), depth)
+    assert run("--depth-dir", str(ddir), "--hha") == 0
+    from graspsel.data.folder import read_frame
+    from graspsel.data.hha import hha
+
+    want = hha(depth * 0.001, (50.0, 51.0, 29.5, 19.5))
+    sample, _ = read_frame(out, "good1", modality="hha")
+    np.testing.assert_array_equal(sample["depth"], want / np.float32(255))
+    assert run("--hha") == 2
+    assert "--hha: needs --depth-dir" in capsys.readouterr().err
+
+
 def test_depth_problems_are_per_file(setup, tmp_path, capsys):
     _src, _out, run = setup
     ddir = tmp_path / "depth"

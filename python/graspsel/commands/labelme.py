@@ -36,6 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--link", action="store_true",
                    help="hard-link images and depth (symlink across file systems) instead of "
                    "copying; images that need re-encoding are still written")
+    p.add_argument("--hha", action="store_true",
+                   help="also write hha/NAME.png, the HHA encoding of the depth with the camera "
+                   "(about a second per 480x640 frame), for training on HHA")
     p.add_argument("--test-fraction", type=float, default=0.0,
                    help="fraction of frames for test.txt, drawn with --seed (default 0: all "
                    "frames in train.txt, test.txt empty)")
@@ -59,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         args.in_dir, args.out, args.labels, camera=camera, depth_scale=scale,
         depth_dir=args.depth_dir, T_base_camera=transform, link=args.link,
         test_fraction=args.test_fraction, seed=args.seed, unlabelled=args.unlabelled,
-        skip=[args.camera],
+        skip=[args.camera], hha=args.hha,
     )
     for file, problem in report.errors:
         print(f"graspsel labelme: error: {file}: {problem}", file=sys.stderr)

@@ -408,6 +408,7 @@ def convert(
     seed: int = 0,
     unlabelled: int = BACKGROUND,
     skip: Sequence[str | Path] = (),
+    hha: bool = False,
 ) -> Report:
     """Convert every LabelMe JSON under ``in_dir`` into the folder layout at ``out_dir``.
 
@@ -432,6 +433,8 @@ def convert(
         seed: seed of the split.
         unlabelled: class value of pixels no shape covers.
         skip: JSON files under ``in_dir`` that are not annotations (the camera file).
+        hha: also write hha/NAME.png, the HHA encoding of the depth (graspsel.data.hha), for
+            training with ``modality="hha"``; needs ``depth_dir``.
     """
     labels = parse_labels(labels)
     camera = _check_camera(camera)
@@ -455,7 +458,10 @@ def convert(
         depth_root = Path(depth_dir).resolve()
         if not depth_root.is_dir():
             raise FileNotFoundError(f"--depth-dir: {depth_dir} is not a folder")
-    subdirs = ["rgb", "label", "meta"] + (["depth"] if depth_root else [])
+    if hha and depth_root is None:
+        raise ValueError("--hha: needs --depth-dir (HHA is computed from the depth)")
+    subdirs = ["rgb", "label", "meta"] + (["depth"] if depth_root else []) + (
+        ["hha"] if hha else [])
     out_root.mkdir(parents=True, exist_ok=True)
     for sub in subdirs:
         d = out_root / sub
@@ -479,6 +485,10 @@ def convert(
             report.errors.append((shown, str(exc)))
             continue
         seen[name] = json_file.relative_to(in_root)
+        if hha:
+            from graspsel.data.hha import hha as encode
+
+            frame["hha"] = encode(frame["depth"] * float(depth_scale), camera)
         kinds = _write_frame(out_root, name, frame, link=link, meta={
             "name": name,
             "camera": {**camera, "width": frame["width"], "height": frame["height"]},
@@ -572,6 +582,9 @@ def _write_frame(out_root: Path, name: str, frame: dict[str, Any], *, link: bool
             _write_bytes(dst, frame["depth_path"].read_bytes())
         else:
             _write_bytes(dst, _png(frame["depth"]))
+    if "hha" in frame:
+        # Channels stored in RGB order (disparity, height, angle); OpenCV writes BGR.
+        _write_bytes(out_root / "hha" / f"{name}.png", _png(frame["hha"][..., ::-1]))
     _write_bytes(out_root / "label" / f"{name}.png", _png(frame["label"]))
     write_json(_unlink_symlink(out_root / "meta" / f"{name}.json"), meta)
     return kinds
