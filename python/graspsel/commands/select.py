@@ -98,10 +98,12 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         check_output(args.out, "--out")
     if args.overlay:
+        from graspsel._optional import require
         from graspsel.overlay import check_overlay_path
 
         check_output(args.overlay, "--overlay")
         check_overlay_path(args.overlay, "--overlay")
+        require("cv2", extra="io")  # drawing needs OpenCV: say so before anything is written
     mask = read_array(args.mask, "--mask")
     depth = read_array(args.depth, "--depth")
     camera = transform = None
