@@ -358,6 +358,8 @@ def test_grasp_command_with_a_checkpoint(tmp_path, scene, tiny, capsys):
 
 def test_grasp_command_errors_are_one_line_and_write_nothing(tmp_path, monkeypatch, scene,
                                                              capsys):
+    import json
+
     from graspsel import cli
     from graspsel.segmenter import Segmenter
 
@@ -366,11 +368,18 @@ def test_grasp_command_errors_are_one_line_and_write_nothing(tmp_path, monkeypat
 
     monkeypatch.setattr(Segmenter, "default", staticmethod(missing), raising=False)
     _, files = write_frame(tmp_path, scene)
+    wrong_size = tmp_path / "meta.json"  # the layout graspsel synth writes, for 640x480
+    wrong_size.write_text(json.dumps({"camera": {**scene.camera.to_dict(), "width": 640,
+                                                 "height": 480}, "depth_scale": 0.001}))
     out = tmp_path / "g.json"
     cases = [
         (files[:4], "--camera: required"),
         ([*files, "--overlay", str(tmp_path / "o.xyz")], "--overlay: "),
-        ([*files, "--checkpoint", str(tmp_path / "none.pt")], "--checkpoint: no such file"),
+        ([*files, "--checkpoint", str(tmp_path / "none.pt")],
+         f"--checkpoint: {tmp_path / 'none.pt'}: no such file"),
+        ([*files[:4], "--camera", str(wrong_size)], "--camera: describes a 640x480 image but "
+         "--rgb is 128x96"),
+        ([*files, "--device", "gpu0"], "--device: 'gpu0' is not a torch device"),
         (files, "--checkpoint: not given, and segmenter: no shipped model found (no weights"),
         ([*files, "--rgb-topic", "/x"], "--rgb-topic: only with --bag"),
     ]

@@ -101,11 +101,13 @@ def _segmenter(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     if args.labels:
         return _ExactLabels(), {"source": "exact labels", "exact_labels": True,
                                 "note": "--labels: the scene's exact labels, no model"}
+    from graspsel._optional import torch_device
     from graspsel.segmenter import Segmenter
 
+    device = torch_device(args.device, "--device")
     if args.checkpoint:
         try:
-            seg = Segmenter.from_checkpoint(args.checkpoint, device=args.device)
+            seg = Segmenter.from_checkpoint(args.checkpoint, device=device)
         except FileNotFoundError:
             raise FileNotFoundError(f"--checkpoint: {args.checkpoint}: no such file") from None
         except (ValueError, KeyError, RuntimeError) as exc:
@@ -116,7 +118,7 @@ def _segmenter(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     try:
         if default is None:
             raise FileNotFoundError("this graspsel has no Segmenter.default()")
-        seg = default(device=args.device)
+        seg = default(device=device)
     except FileNotFoundError as exc:
         note = (f"no shipped model found ({exc}); segmented with the scene's exact labels "
                 "instead (pass --checkpoint to use a model)")
@@ -147,7 +149,7 @@ def _check_model(segmenter: Any, name: str) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from graspsel.io import write_json
+    from graspsel.io import check_output, write_json
     from graspsel.overlay import check_overlay_path, write_overlay
     from graspsel.pipeline import Pipeline
     from graspsel.synth import generate_scene
@@ -155,7 +157,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: {out} exists and is not a folder")
-    overlay_path = check_overlay_path(out / "overlay.png")
+    json_path = check_output(out / "grasps.json", "--out")
+    overlay_path = check_output(check_overlay_path(out / "overlay.png"), "--out")
     t_start = time.perf_counter()
     segmenter, source = _segmenter(args)
     oracle = isinstance(segmenter, _ExactLabels)
@@ -198,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
         "trial": trial_out,
         "seconds": {k: round(float(v), 4) for k, v in seconds.items()},
     }
-    write_json(out / "grasps.json", _finite(report))
+    write_json(json_path, _finite(report))
     title = ("exact labels" if oracle else f"predicted, mIoU {metrics['miou']:.3f}")
     write_overlay(overlay_path, result.mask, result.grasps, background=scene.rgb,
                   camera=scene.camera, T_base_camera=scene.T_base_camera, title=title)

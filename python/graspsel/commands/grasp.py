@@ -78,33 +78,35 @@ def _read_T(path: str) -> Any:
 
 
 def _read_rgb(path: str) -> Any:
-    from graspsel._optional import require
+    import numpy as np
 
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"--rgb: no such file {p}")
-    cv2 = require("cv2")
-    img = cv2.imread(str(p), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"--rgb: OpenCV cannot read {p} as an image")
-    return img[..., ::-1].copy()
+    from graspsel.io import read_image
+
+    img = read_image(path, "--rgb")
+    if img.ndim != 3 or img.dtype != np.uint8:
+        raise ValueError(f"--rgb: {path}: a {img.dtype} image of shape {img.shape}; expected "
+                         "8-bit colour")
+    return np.ascontiguousarray(img[..., 2::-1])  # BGR(A) as stored -> RGB
 
 
 def _segmenter(args: argparse.Namespace) -> Any:
     """The segmenter, loaded once for every frame; a missing shipped model names the flag."""
+    from graspsel._optional import torch_device
+
+    device = torch_device(args.device, "--device")
     if args.checkpoint:
         if not Path(args.checkpoint).is_file():
-            raise FileNotFoundError(f"--checkpoint: no such file {args.checkpoint}")
+            raise FileNotFoundError(f"--checkpoint: {args.checkpoint}: no such file")
         from graspsel.segmenter import Segmenter
 
         try:
-            return Segmenter.from_checkpoint(args.checkpoint, device=args.device)
+            return Segmenter.from_checkpoint(args.checkpoint, device=device)
         except (ValueError, KeyError, RuntimeError) as exc:
             raise ValueError(f"--checkpoint: {args.checkpoint}: {exc}") from None
     from graspsel.pipeline import _default_segmenter
 
     try:
-        return _default_segmenter(args.device)
+        return _default_segmenter(device)
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"--checkpoint: not given, and {exc}") from None
 
@@ -133,26 +135,35 @@ def run(args: argparse.Namespace) -> int:
     return _run_files(args)
 
 
-def _camera_file(args: argparse.Namespace) -> tuple[Any, Any, float | None]:
-    from graspsel.io import read_camera
+def _camera_file(args: argparse.Namespace) -> tuple[Any, Any, float | None, Any]:
+    from graspsel.io import read_camera_file
 
-    camera, T, scale = read_camera(args.camera)
-    if args.T_base_camera:
-        T = _read_T(args.T_base_camera)
-    return camera, T, scale
+    f = read_camera_file(args.camera, "--camera")
+    T = _read_T(args.T_base_camera) if args.T_base_camera else f.T_base_camera
+    return f.camera, T, f.depth_scale, f.size
+
+
+def _check_size(size: Any, image: Any, what: str) -> None:
+    """A camera file that gives its image size must describe the frames it is used with."""
+    if size is not None and tuple(size) != (image.shape[1], image.shape[0]):
+        raise ValueError(f"--camera: describes a {size[0]}x{size[1]} image but {what} is "
+                         f"{image.shape[1]}x{image.shape[0]}")
 
 
 def _run_files(args: argparse.Namespace) -> int:
-    from graspsel.io import read_array, write_json
+    from graspsel.io import check_output, dumps, read_array, write_json
     from graspsel.pipeline import Pipeline
 
+    if args.out:
+        check_output(args.out, "--out")
     if args.overlay:
         from graspsel.overlay import check_overlay_path
 
-        check_overlay_path(args.overlay, "--overlay")
+        check_output(check_overlay_path(args.overlay, "--overlay"), "--overlay")
     rgb = _read_rgb(args.rgb)
     depth = read_array(args.depth, "--depth")
-    camera, T, file_scale = _camera_file(args)
+    camera, T, file_scale, size = _camera_file(args)
+    _check_size(size, rgb, "--rgb")
     scale = args.depth_scale if args.depth_scale is not None else file_scale
     pipe = Pipeline(_segmenter(args), camera=camera, T_base_camera=T,
                     depth_scale=0.001 if scale is None else scale, **_select_options(args))
@@ -162,8 +173,7 @@ def _run_files(args: argparse.Namespace) -> int:
     if args.out:
         write_json(args.out, out)
     else:
-        json.dump(out, sys.stdout, indent=2, allow_nan=False)
-        sys.stdout.write("\n")
+        sys.stdout.write(dumps(out) + "\n")
     if args.overlay:
         from graspsel.overlay import write_overlay
 
@@ -193,7 +203,7 @@ def _flag_message(exc: Exception) -> str:
 
 def _run_bag(args: argparse.Namespace) -> int:
     from graspsel import bag as bagio
-    from graspsel.io import atomic_write
+    from graspsel.io import atomic_write, check_output, dumps
     from graspsel.pipeline import Pipeline
 
     for flag, value in (("--rgb-topic", args.rgb_topic), ("--depth-topic", args.depth_topic)):
@@ -207,9 +217,11 @@ def _run_bag(args: argparse.Namespace) -> int:
     max_dt = bagio.DEFAULT_MAX_DT if args.max_dt is None else args.max_dt
     if not max_dt >= 0:
         raise ValueError(f"--max-dt: must be non-negative seconds, got {args.max_dt}")
-    camera = T = file_scale = None
+    if args.out:
+        check_output(args.out, "--out")
+    camera = T = file_scale = size = None
     if args.camera:
-        camera, T, file_scale = _camera_file(args)
+        camera, T, file_scale, size = _camera_file(args)
     elif args.T_base_camera:
         T = _read_T(args.T_base_camera)
     segmenter = _segmenter(args)
@@ -242,6 +254,8 @@ def _run_bag(args: argparse.Namespace) -> int:
                     line.update(grasps=[], skipped=frame.note)
                 else:
                     cam = camera if camera is not None else frame.camera
+                    if camera is not None:
+                        _check_size(size, frame.rgb, "--rgb-topic")
                     # The flag's or the camera file's scale for 16-bit depth, else REP 118 mm.
                     scale = args.depth_scale or file_scale or frame.depth_scale
                     result = pipeline(cam, scale if frame.depth.dtype.kind == "u" else None
@@ -254,7 +268,7 @@ def _run_bag(args: argparse.Namespace) -> int:
                     if writer is not None:
                         for g in result.grasps:
                             writer.write(frame.stamp, g)
-                stream.write(json.dumps(line, allow_nan=False) + "\n")
+                stream.write(dumps(line, indent=None) + "\n")
                 n_frames += 1
     except (ValueError, TypeError) as exc:
         kind = TypeError if isinstance(exc, TypeError) else ValueError
