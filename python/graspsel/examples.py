@@ -15,7 +15,7 @@ OUTER, INNER, CLOTH = 1, 2, 3
 class ExampleScene:
     """A labelled collar seen by a Kinect-like camera 0.8 m away."""
 
-    mask: np.ndarray  # (H, W) uint8, SPEC classes
+    mask: np.ndarray  # (H, W) uint8, classes of docs/method.md §1
     depth: np.ndarray  # (H, W) uint16 millimetres, 0 = missing
     camera: Camera
     T_base_camera: np.ndarray

@@ -1,4 +1,4 @@
-"""The class labels of the method (SPEC §1), one definition shared by the scenes, the data
+"""The class labels of the method (docs/method.md §1), one definition shared by the scenes, the data
 readers, training, metrics and the command line."""
 
 from __future__ import annotations
