@@ -257,6 +257,24 @@ def test_depth_scale_is_required(setup, tmp_path, capsys):
     assert json.loads((out / "meta" / "good1.json").read_text())["depth_scale"] == 0.0002
 
 
+@pytest.mark.parametrize(("camera", "words"), [
+    ({"fx": 50, "fy": 50, "cx": 30}, "cy must be a finite number"),
+    ({"fx": -1, "fy": 50, "cx": 30, "cy": 20}, "positive"),
+    ({"fx": 50, "fy": 50, "cx": 30, "cy": 20, "width": "640"}, "width must be a positive"),
+    ({"K": [[50, 0, 30], [0, 50, 20]]}, "K must be 3x3"),
+    ({"K": [[50, 0], [0, 50, 20], 1]}, "K must be 3x3"),
+    ({"fx": 50, "fy": 50, "cx": 30, "cy": 20, "T_base_camera": [[1]]}, "4x4"),
+    ([1, 2], "JSON object"),
+])
+def test_bad_camera_files(setup, tmp_path, capsys, camera, words):
+    _, out, run = setup
+    (tmp_path / "camera.json").write_text(json.dumps(camera))
+    assert run() == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("graspsel labelme: error: --camera") and words in err, err
+    assert len(err.splitlines()) == 1 and not out.exists()
+
+
 def test_camera_size_must_match(setup, tmp_path, capsys):
     _src, _out, run = setup
     (tmp_path / "camera.json").write_text(json.dumps(

@@ -349,8 +349,13 @@ def _check_camera(camera: Mapping[str, Any]) -> dict[str, Any]:
     if out["fx"] <= 0 or out["fy"] <= 0:
         raise ValueError("--camera: fx and fy must be positive")
     for key in ("width", "height"):
-        if camera.get(key) is not None:
-            out[key] = int(camera[key])
+        value = camera.get(key)
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0 or (
+                value != int(value)):
+            raise ValueError(f"--camera: {key} must be a positive integer, got {value!r}")
+        out[key] = int(value)
     return out
 
 
@@ -367,14 +372,20 @@ def read_camera_file(path: str | Path) -> tuple[dict[str, Any], Any, float | Non
     if not isinstance(data, dict):
         raise ValueError(f"--camera: {path} must hold a JSON object")
     if "K" in data:
-        K = np.asarray(data["K"], dtype=np.float64)
+        try:
+            K = np.asarray(data["K"], dtype=np.float64)
+        except (TypeError, ValueError):
+            K = np.zeros(0)
         if K.shape != (3, 3):
             raise ValueError(f"--camera: {path}: K must be 3x3")
         data = {**data, "fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}
     camera = _check_camera(data)
     transform = data.get("T_base_camera")
     if transform is not None:
-        t = np.asarray(transform, dtype=np.float64)
+        try:
+            t = np.asarray(transform, dtype=np.float64)
+        except (TypeError, ValueError):
+            t = np.zeros(0)
         if t.shape != (4, 4) or not np.isfinite(t).all():
             raise ValueError(f"--camera: {path}: T_base_camera must be a finite 4x4 matrix")
         transform = t.tolist()
