@@ -203,3 +203,17 @@ def test_real_frame_layout(tmp_path, real_data, real_frame):
                                atol=1e-6)
     s = load_frame(root, "0")
     assert s["rgb"].dtype == np.uint8 and s["label"].dtype == np.uint8
+
+
+def test_with_the_paired_transforms(tiny):
+    from graspsel.data.transforms import Compose, RandomCrop, RandomFlip, RandomScale
+
+    root, crops = tiny
+    t = Compose([RandomScale((0.8, 1.25)), RandomCrop((32, 40)), RandomFlip()])
+    for depth in ("raw", "hha"):
+        ds = NYUDv2(root, "train", depth=depth, transform=t, seed=2)
+        s = ds[0]
+        assert s["rgb"].shape == (3, 32, 40) and s["depth"].shape == (ds.depth_channels, 32, 40)
+        values = set(np.unique(s["label"].numpy()).tolist())
+        allowed = set(np.unique(_expected(crops["a"]["label"])).tolist()) | {IGNORE_INDEX}
+        assert values <= allowed  # nearest sampling: no new class values appear
