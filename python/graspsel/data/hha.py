@@ -90,8 +90,9 @@ def _smallest_eigenvectors(a00: np.ndarray, a11: np.ndarray, a22: np.ndarray, a0
                            a02: np.ndarray, a12: np.ndarray) -> np.ndarray:
     """Unit eigenvectors (..., 3) of the smallest eigenvalue of the symmetric 3x3 matrices with
     these entries, in closed form (trigonometric eigenvalues, then the longest cross product of
-    two rows of M - lambda I), component by component: several times faster than a batched
-    ``eigh`` on a whole frame. NaN where all three cross products vanish."""
+    two rows of M - lambda I), component by component: about twice as fast as a batched
+    ``eigh`` on a whole frame (benchmarks/bench_hha.py). NaN where all three cross products
+    vanish."""
     q = (a00 + a11 + a22) / 3.0
     d0, d1, d2 = a00 - q, a11 - q, a22 - q
     p1 = a01 * a01 + a02 * a02 + a12 * a12
@@ -121,8 +122,7 @@ def _smallest_eigenvectors(a00: np.ndarray, a11: np.ndarray, a22: np.ndarray, a0
         return np.stack([b * scale for b in best], -1)
 
 
-def _window_normals(points: np.ndarray, valid: np.ndarray, radius: int,
-                    stride: int = 1) -> np.ndarray:
+def _window_normals(points: np.ndarray, valid: np.ndarray, radius: int) -> np.ndarray:
     """Normals of the least-squares planes through the valid points of each (2r+1)^2 window
     (smallest principal axis of their covariance), oriented towards the camera; NaN where a
     window holds fewer than MIN_POINTS valid points or is degenerate."""
@@ -131,8 +131,7 @@ def _window_normals(points: np.ndarray, valid: np.ndarray, radius: int,
 
     def box(a: np.ndarray) -> np.ndarray:
         # Sums over the window, counting nothing from outside the image.
-        s = cv2.boxFilter(a, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
-        return s[::stride, ::stride]
+        return cv2.boxFilter(a, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
 
     w = valid.astype(np.float64)
     # Centre the coordinates on the frame's mean point: the covariance is a difference of large
