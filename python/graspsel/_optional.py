@@ -16,6 +16,7 @@ _EXTRA = {
     "scipy": "full",
     "onnx": "onnx",
     "onnxruntime": "onnx",
+    "rosbags": "ros",
 }
 
 
