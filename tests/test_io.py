@@ -189,6 +189,32 @@ def test_unreadable_file_names_the_argument(tmp_path):
         read_array(path, "--mask")
 
 
+def test_permission_errors_name_the_argument_even_as_root(tmp_path, monkeypatch, capsys):
+    # Root reads and writes anything, so the refusals are simulated where the OS would say no.
+    from graspsel.cli import main
+
+    path = tmp_path / "m.png"
+    path.write_bytes(encode_png(np.zeros((2, 2), np.uint8), 0, 8))
+
+    def denied(self):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(type(path), "read_bytes", denied)
+    with pytest.raises(PermissionError, match=r"^--mask: .*m\.png: permission denied$"):
+        read_array(path, "--mask")
+    assert main(["select", "--mask", str(path), "--depth", str(path)]) == 2
+    assert capsys.readouterr().err == f"graspsel select: error: --mask: {path}: permission denied\n"
+    monkeypatch.undo()
+    monkeypatch.setattr(os, "access", lambda p, mode: False)
+    with pytest.raises(PermissionError, match=r"^--out: .*: permission denied \(cannot write in"):
+        check_output(tmp_path / "new.json", "--out")
+    with pytest.raises(PermissionError, match=r"^--out: .*m\.png: permission denied \(the file"):
+        check_output(path, "--out")
+    with pytest.raises(PermissionError) as info:
+        write_json(path, {})
+    assert info.value.filename == str(path)
+
+
 def _camera(tmp_path, text):
     path = tmp_path / "cam.json"
     path.write_text(text if isinstance(text, str) else json.dumps(text))

@@ -316,8 +316,9 @@ def atomic_write(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
     mid-write, sees the old file or the whole new one, never part of one.
 
     The file gets what ``open(path, "w")`` would give it: a new file the mode 0666 less the
-    umask, a replaced file its old mode; a symlink is written through (its target is
-    replaced, the link stays). Missing parent folders are created.
+    umask, a replaced file its old mode (its owner becomes the writer, and other hard links
+    to it keep the old content); a symlink is written through (its target is replaced, the
+    link stays). Missing parent folders are created.
 
     Args:
         path: the file to write.
