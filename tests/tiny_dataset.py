@@ -1,4 +1,5 @@
-"""A tiny folder dataset written with OpenCV for the training tests (no scene simulation)."""
+"""A tiny folder dataset written with OpenCV (no scene simulation) and the training helpers
+the training tests share."""
 
 from __future__ import annotations
 
@@ -8,6 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from graspsel.labels import BACKGROUND, CLOTH, INNER_EDGE, OUTER_EDGE
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "training" / "configs" / "tiny.yaml"
 
 
 def tiny_frame(seed: int, size: tuple[int, int] = (32, 48)) -> dict[str, np.ndarray]:
@@ -52,3 +56,51 @@ def write_tiny_dataset(root: str | Path, n_train: int = 4, n_test: int = 2,
     (root / "train.txt").write_text("".join(f"{n}\n" for n in names[:n_train]))
     (root / "test.txt").write_text("".join(f"{n}\n" for n in names[n_train:]))
     return root
+
+
+def train_tiny(data: Path, out: Path, *overrides: str, resume: Path | None = None):
+    """graspsel.train.main with the tiny recipe and overrides (or a checkpoint's config when
+    resuming); returns the trained model."""
+    from graspsel.checkpoint import load_checkpoint
+    from graspsel.train import load_config, main
+
+    base = None
+    if resume is not None:
+        base = load_checkpoint(resume)["config"]
+        base["train"]["stop_after_epochs"] = None
+    config = load_config(None if resume else TINY, list(overrides), base=base)
+    return main(config, data, out, resume=resume)
+
+
+def same_state(a: dict, b: dict) -> bool:
+    """Two state dicts hold the same tensors, bit for bit."""
+    import torch
+
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def check_resume_is_exact(data: Path, tmp_path: Path, mode: str) -> None:
+    """One run of 2 epochs against one stopped after epoch 1 and resumed."""
+    import torch
+
+    from graspsel.checkpoint import load_checkpoint
+
+    # One run of 2 epochs against one stopped after epoch 1 and resumed: same weights, bit
+    # for bit, and the same optimiser state and history.
+    extra = [f"augment.mode={mode}", "augment.adversarial.lr=0.01"]
+    full = train_tiny(data, tmp_path / "full", *extra)
+    train_tiny(data, tmp_path / "part", *extra, "train.stop_after_epochs=1")
+    first = load_checkpoint(tmp_path / "part" / "last.pt")
+    assert first["epoch"] == 1
+    resumed = train_tiny(data, tmp_path / "part", resume=tmp_path / "part" / "last.pt")
+    assert same_state(full.state_dict(), resumed.state_dict())
+    a = load_checkpoint(tmp_path / "full" / "last.pt")
+    b = load_checkpoint(tmp_path / "part" / "last.pt")
+    assert a["epoch"] == b["epoch"] == 2
+    assert [r["train_loss"] for r in a["history"]] == [r["train_loss"] for r in b["history"]]
+    if mode == "adversarial":
+        pa, pb = a["augmenter"]["params"], b["augmenter"]["params"]
+        assert all(torch.equal(pa[k], pb[k]) for k in pa)
+        assert (tmp_path / "full" / "grids" / "epoch_002.png").is_file()
+    # And the second epoch did train.
+    assert not same_state(first["state_dict"], b["state_dict"])

@@ -1,8 +1,9 @@
 # A few steps on tiny images: the recipe the tests train with (tests/test_train.py).
 model:
   name: bifcnet
-  backbone: resnet18
+  backbone: resnet18_slim
   num_classes: 4
+  kwargs: {decoder_channels: 32}
 data:
   format: folder
   workers: 0

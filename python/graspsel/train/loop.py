@@ -67,6 +67,19 @@ class Processes:
         if self.owns_group and dist.is_initialized():
             dist.destroy_process_group()
 
+    def average_buffers(self, model: nn.Module) -> None:
+        """Average floating-point buffers (BatchNorm running statistics) over the processes.
+
+        DDP keeps parameters equal but each rank updates its own running statistics; averaged
+        they describe all ranks' batches, and every rank holds the same model afterwards.
+        """
+        if not self.distributed:
+            return
+        for buf in model.buffers():
+            if buf.is_floating_point():
+                dist.all_reduce(buf)
+                buf /= self.world
+
     def mean(self, value: float) -> float:
         """The mean of a float over the processes."""
         if not self.distributed:
@@ -585,6 +598,7 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
                 grad_clip=t["grad_clip"], progress=t["progress"] and procs.is_main,
                 world=procs.world, on_first_batch=grid)
             stats_epoch["train_loss"] = procs.mean(stats_epoch["train_loss"])
+            procs.average_buffers(net)
             row.update(stats_epoch)
             is_last = epoch + 1 == t["epochs"]
             cm = None

@@ -1,0 +1,200 @@
+"""graspsel train / eval on a tiny dataset: exact resume, the run folder, eval --json against
+Segmenter predictions, the config schema's errors, the losses (DDP: test_train_distributed.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("cv2")
+pytest.importorskip("yaml")
+
+from graspsel.checkpoint import load_checkpoint  # noqa: E402
+from graspsel.cli import main as cli  # noqa: E402
+from graspsel.labels import IGNORE_INDEX  # noqa: E402
+from graspsel.train import config as C  # noqa: E402
+from graspsel.train.losses import (  # noqa: E402
+    SegmentationLoss,
+    class_weights_from_frequencies,
+    dice_loss,
+    lovasz_softmax,
+)
+from tiny_dataset import (  # noqa: E402
+    TINY,
+    check_resume_is_exact,
+    train_tiny,
+    write_tiny_dataset,
+)
+
+
+@pytest.fixture(autouse=True)
+def _threads():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+    torch.use_deterministic_algorithms(False)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    return write_tiny_dataset(tmp_path_factory.mktemp("tiny"), n_train=4, n_test=2)
+
+
+def test_resume_is_exact(data, tmp_path):
+    check_resume_is_exact(data, tmp_path, "standard")
+
+
+def test_run_folder_and_checkpoint(data, tmp_path):
+    out = tmp_path / "run"
+    code = cli(["train", "--config", str(TINY), "--data", str(data), "--out", str(out),
+                "--epochs", "1", "augment.mode=none", "loss.lovasz=0.5", "loss.dice=0.5"])
+    assert code == 0
+    for name in ("config.yaml", "metrics.csv", "curves.png", "confusion.png", "last.pt",
+                 "best.pt", "grids/epoch_001.png"):
+        assert (out / name).is_file(), name
+    # config.yaml is a valid recipe again, and holds the overrides.
+    again = C.load_config(out / "config.yaml")
+    assert again["loss"]["lovasz"] == 0.5 and again["train"]["epochs"] == 1
+    ckpt = load_checkpoint(out / "best.pt")  # weights_only loading
+    from graspsel.data.folder import FolderDataset
+    from graspsel.data.stats import depth_statistics
+
+    mean, std = depth_statistics(FolderDataset(data, "train"))
+    assert ckpt["normalization"]["depth_mean"] == pytest.approx(mean)
+    assert ckpt["normalization"]["depth_std"] == pytest.approx(std)
+    assert ckpt["normalization"]["depth_scale"] == 0.001
+    rows = (out / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("epoch,lr,train_loss") and "iou_outer_edge" in rows[0]
+    assert len(rows) == 2
+    # A second run into the same folder must not overwrite it.
+    assert cli(["train", "--config", str(TINY), "--data", str(data), "--out", str(out)]) == 2
+
+
+def test_eval_json_matches_segmenter(data, tmp_path, capsys):
+    from graspsel.data.folder import read_frame, read_split
+    from graspsel.metrics import ConfusionMatrix
+    from graspsel.segmenter import Segmenter
+
+    run = tmp_path / "run"
+    train_tiny(data, run, "train.epochs=1")
+    capsys.readouterr()
+    assert cli(["eval", "--checkpoint", str(run / "best.pt"), "--data", str(data), "--json",
+                "--out", str(tmp_path / "eval")]) == 0
+    scores = json.loads(capsys.readouterr().out)
+    assert set(scores) == {"miou", "pixel_accuracy", "iou"}
+    assert list(scores["iou"]) == ["background", "outer_edge", "inner_edge", "cloth"]
+    # The same numbers from the inference path a user takes: Segmenter on the raw PNGs.
+    seg = Segmenter.from_checkpoint(run / "best.pt", device="cpu")
+    cm = ConfusionMatrix(4)
+    import cv2
+
+    for name in read_split(data, "test"):
+        sample, meta = read_frame(data, name)
+        raw = cv2.imread(str(data / "depth" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
+        cm.update(seg.predict(sample["rgb"], raw, depth_scale=meta["depth_scale"]),
+                  sample["label"])
+    expect = cm.to_dict(["background", "outer_edge", "inner_edge", "cloth"])
+    assert scores["pixel_accuracy"] == pytest.approx(expect["pixel_accuracy"], abs=1e-12)
+    for k, v in expect["iou"].items():
+        assert (scores["iou"][k] is None) == (v is None)
+        if v is not None:
+            assert scores["iou"][k] == pytest.approx(v, abs=1e-12)
+    assert (tmp_path / "eval" / "confusion.png").is_file()
+    saved = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert np.array_equal(np.array(saved["confusion_matrix"]), cm.matrix)
+
+
+# ---------------------------------------------------------------------------- config
+
+
+def test_config_overrides_and_errors(tmp_path):
+    c = C.load_config(TINY, ["train.lr=1e-3", "augment.crop=[16, 24]",
+                             "augment.adversarial.path_probs=[0.5, 0.5, 0.0]",
+                             "loss.class_weights=[1, 2, 3, 4]"])
+    assert c["train"]["lr"] == 0.001 and isinstance(c["train"]["lr"], float)
+    assert c["augment"]["crop"] == [16, 24]
+    assert c["augment"]["adversarial"]["path_probs"] == [0.5, 0.5, 0.0]
+    assert c["loss"]["class_weights"] == [1.0, 2.0, 3.0, 4.0]
+    cases = {
+        "train.lrr=1": "train.lrr",
+        "train.lr=fast": "train.lr",
+        "train.epochs=2.5": "train.epochs",
+        "train.amp=1": "train.amp",
+        "augment.mode=heavy": "augment.mode",
+        "nosuch.key=1": "nosuch",
+        "train.epochs": "section.key=value",
+        "augment.crop=[16]": "augment.crop",
+        "loss.class_weights=[1, 2]": "loss.class_weights",
+        "loss.class_weights=inverse_cube": "loss.class_weights",
+        "train.batch_size=0": "train.batch_size",
+    }
+    for override, named in cases.items():
+        with pytest.raises(ValueError, match=named.replace(".", r"\.")):
+            C.load_config(TINY, [override])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train:\n  learning_rate: 0.1\n")
+    with pytest.raises(ValueError, match=r"train\.learning_rate"):
+        C.load_config(bad)
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        C.load_config(tmp_path / "missing.yaml")
+
+
+def test_cli_errors_are_one_line(data, tmp_path, capsys):
+    assert cli(["train", "--config", str(TINY), "--data", str(tmp_path / "none"),
+                "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("graspsel train: error: --data")
+    assert cli(["train", "--config", str(TINY), "--data", str(data), "--out",
+                str(tmp_path / "r"), "train.lr=-1"]) == 2
+    assert "train.lr" in capsys.readouterr().err
+    assert cli(["eval", "--checkpoint", str(tmp_path / "no.pt"), "--data", str(data)]) == 2
+    assert "no.pt" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------- losses
+
+
+def test_class_weights_inverse_sqrt():
+    f = [0.9, 0.01, 0.04, 0.05]
+    w = class_weights_from_frequencies(f, "inverse_sqrt_frequency")
+    assert sum(fi * wi for fi, wi in zip(f, w)) == pytest.approx(1.0)
+    assert w[1] / w[2] == pytest.approx(np.sqrt(0.04 / 0.01))
+    w = class_weights_from_frequencies([0.5, 0.0, 0.25, 0.25], "inverse_frequency")
+    assert w[2] / w[0] == pytest.approx(2.0) and w[1] == max(w)
+    with pytest.raises(ValueError, match="kind"):
+        class_weights_from_frequencies(f, "uniform")
+
+
+def test_losses_ignore_and_perfect_prediction():
+    gen = torch.Generator().manual_seed(0)
+    target = torch.randint(0, 4, (2, 6, 7), generator=gen)
+    target[0, :2] = IGNORE_INDEX
+    perfect = torch.nn.functional.one_hot(torch.where(target == IGNORE_INDEX, 0, target), 4)
+    perfect = perfect.permute(0, 3, 1, 2).float() * 40.0
+    assert float(lovasz_softmax(perfect, target)) == pytest.approx(0.0, abs=1e-6)
+    assert float(dice_loss(perfect, target, smooth=0.0)) == pytest.approx(0.0, abs=1e-6)
+    logits = torch.randn(2, 4, 6, 7, generator=gen, requires_grad=True)
+    changed = logits.detach().clone()
+    changed[0, :, :2] += 100.0  # only ignored pixels change
+    for kw in ({"ce": 1.0}, {"ce": 0.0, "dice": 1.0}, {"ce": 0.0, "lovasz": 1.0},
+               {"ce": 1.0, "class_weights": [1, 2, 3, 4], "dice": 0.5, "lovasz": 0.5}):
+        fn = SegmentationLoss(**kw)
+        loss = fn(logits, target)
+        assert float(loss.detach()) == pytest.approx(float(fn(changed, target)), rel=1e-5)
+        loss.backward()
+        assert torch.isfinite(logits.grad).all()
+        assert logits.grad[0, :, :2].abs().max() == 0
+        logits.grad = None
+    # Lovász-softmax is 1 - IoU for a hard prediction of one class (its Lovász extension is
+    # exact at the vertices): predict class 1 everywhere.
+    t = torch.tensor([[[1, 1, 0, 0]]])
+    hard = torch.nn.functional.one_hot(torch.ones_like(t), 2).permute(0, 3, 1, 2).float() * 60
+    # class 1: IoU 2/4; class 0: IoU 0/2 -> mean of (1 - 0.5) and (1 - 0) = 0.75
+    assert float(lovasz_softmax(hard, t)) == pytest.approx(0.75, abs=1e-5)
+    all_ignored = torch.full((1, 3, 3), IGNORE_INDEX)
+    assert float(SegmentationLoss(dice=1, lovasz=1)(torch.randn(1, 4, 3, 3), all_ignored)) == 0
