@@ -105,14 +105,17 @@ def test_all_holes():
     assert out.shape == (20, 30, 3) and not out.any()
 
 
-def test_closed_form_eigenvectors_match_eigh():
+def test_closed_form_solve_matches_numpy():
     rng = np.random.default_rng(0)
     a = rng.normal(size=(500, 3, 3))
-    m = a @ a.transpose(0, 2, 1)
-    v = hha_mod._smallest_eigenvectors(m[:, 0, 0], m[:, 1, 1], m[:, 2, 2], m[:, 0, 1],
-                                       m[:, 0, 2], m[:, 1, 2])
-    ref = np.linalg.eigh(m)[1][..., :, 0]
-    np.testing.assert_allclose(np.abs((v * ref).sum(-1)), 1.0, atol=1e-9)
+    m = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(3)
+    b = rng.normal(size=(500, 3))
+    n = hha_mod._solve_symmetric(m[:, 0, 0], m[:, 1, 1], m[:, 2, 2], m[:, 0, 1], m[:, 0, 2],
+                                 m[:, 1, 2], [b[:, 0], b[:, 1], b[:, 2]])
+    ref = np.linalg.solve(m, b[..., None])[..., 0]
+    ref /= np.linalg.norm(ref, axis=-1, keepdims=True)
+    np.testing.assert_allclose(np.abs((n * ref).sum(-1)), 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1.0, atol=1e-12)
 
 
 @pytest.mark.parametrize(
@@ -142,7 +145,7 @@ def test_real_nyu_frame_correlates_with_published_hha(real_data):
     ours = hha(depth, NYU_K)
     corr = [np.corrcoef(ours[..., c].ravel().astype(float), ref[..., c].ravel().astype(float))
             [0, 1] for c in range(3)]
-    # Measured: 0.9978, 0.9999, 0.9868 (the reference is a JPEG).
+    # Measured: 0.9978, 0.9999, 0.9927 (the reference is a JPEG).
     assert min(corr) >= 0.95, corr
     assert np.abs(ours[..., 0].astype(int) - ref[..., 0]).mean() < 2.0
     assert np.abs(ours[..., 1].astype(int) - ref[..., 1]).mean() < 2.0

@@ -3,6 +3,7 @@ the lowest point, and the angle of the surface normal with gravity, as three 8-b
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -86,46 +87,31 @@ def point_cloud(depth_m: Any, K: Any) -> tuple[np.ndarray, np.ndarray]:
     return points, valid
 
 
-def _smallest_eigenvectors(a00: np.ndarray, a11: np.ndarray, a22: np.ndarray, a01: np.ndarray,
-                           a02: np.ndarray, a12: np.ndarray) -> np.ndarray:
-    """Unit eigenvectors (..., 3) of the smallest eigenvalue of the symmetric 3x3 matrices with
-    these entries, in closed form (trigonometric eigenvalues, then the longest cross product of
-    two rows of M - lambda I), component by component: about twice as fast as a batched
-    ``eigh`` on a whole frame (benchmarks/bench_hha.py). NaN where all three cross products
-    vanish."""
-    q = (a00 + a11 + a22) / 3.0
-    d0, d1, d2 = a00 - q, a11 - q, a22 - q
-    p1 = a01 * a01 + a02 * a02 + a12 * a12
-    p = np.sqrt((d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1) / 6.0)
-    inv = 1.0 / np.where(p > 0, p, 1.0)
-    # det((M - qI) / p) / 2 = cos(3 phi)
-    det = (d0 * (d1 * d2 - a12 * a12) - a01 * (a01 * d2 - a12 * a02)
-           + a02 * (a01 * a12 - d1 * a02)) * inv**3
-    phi = np.arccos(np.clip(det / 2.0, -1.0, 1.0)) / 3.0
-    lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-    b00, b11, b22 = a00 - lam, a11 - lam, a22 - lam
-    # Cross products of the rows (r0 x r1, r0 x r2, r1 x r2) of the singular M - lambda I.
-    c = (
-        (a01 * a12 - a02 * b11, a02 * a01 - b00 * a12, b00 * b11 - a01 * a01),
-        (a01 * b22 - a02 * a12, a02 * a02 - b00 * b22, b00 * a12 - a01 * a02),
-        (b11 * b22 - a12 * a12, a12 * a02 - a01 * b22, a01 * a12 - b11 * a02),
-    )
-    n2 = [x * x + y * y + z * z for x, y, z in c]
-    use1 = n2[1] > n2[0]
-    best = [np.where(use1, c[1][k], c[0][k]) for k in range(3)]
-    best_n2 = np.maximum(n2[0], n2[1])
-    use2 = n2[2] > best_n2
-    best = [np.where(use2, c[2][k], best[k]) for k in range(3)]
-    best_n2 = np.maximum(best_n2, n2[2])
+def _solve_symmetric(a00: np.ndarray, a11: np.ndarray, a22: np.ndarray, a01: np.ndarray,
+                     a02: np.ndarray, a12: np.ndarray, b: Sequence[np.ndarray]) -> np.ndarray:
+    """Unit-length solutions (..., 3) of the symmetric 3x3 systems A n = b, up to sign, as
+    adj(A) b normalised (the determinant only scales n), component by component: about twice
+    as fast as a batched ``numpy.linalg.solve`` (benchmarks/bench_hha.py). NaN where the
+    system is singular."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    n = np.stack([c00 * b[0] + c01 * b[1] + c02 * b[2],
+                  c01 * b[0] + c11 * b[1] + c12 * b[2],
+                  c02 * b[0] + c12 * b[1] + c22 * b[2]], -1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        scale = 1.0 / np.sqrt(best_n2)
-        return np.stack([b * scale for b in best], -1)
+        n /= np.sqrt(np.einsum("...i,...i->...", n, n))[..., None]
+    return n
 
 
 def _window_normals(points: np.ndarray, valid: np.ndarray, radius: int) -> np.ndarray:
-    """Normals of the least-squares planes through the valid points of each (2r+1)^2 window
-    (smallest principal axis of their covariance), oriented towards the camera; NaN where a
-    window holds fewer than MIN_POINTS valid points or is degenerate."""
+    """Normals of the planes n . p = 1 fitted by least squares to the valid points of each
+    (2r+1)^2 window (the fit of Gupta et al.; it matched the published HHA images better than
+    a principal-axis fit: angle correlation 0.993 against 0.987), oriented towards the camera;
+    NaN where a window holds fewer than MIN_POINTS valid points or the fit is singular."""
     cv2 = require("cv2")
     k = (2 * radius + 1, 2 * radius + 1)
 
@@ -134,21 +120,16 @@ def _window_normals(points: np.ndarray, valid: np.ndarray, radius: int) -> np.nd
         return cv2.boxFilter(a, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
 
     w = valid.astype(np.float64)
-    # Centre the coordinates on the frame's mean point: the covariance is a difference of large
-    # sums, and smaller numbers keep it exact to more digits.
-    centre = points[valid].mean(axis=0) if valid.any() else np.zeros(3)
-    p = [(points[..., i] - centre[i]) * w for i in range(3)]
+    # Holes are (0, 0, 0), so they add nothing to the sums.
+    p = [points[..., i] * w for i in range(3)]
     count = box(w)
-    inv = 1.0 / np.maximum(count, 1.0)
     sums = [box(x) for x in p]
-    cov = {}
-    for i in range(3):
-        for j in range(i, 3):
-            cov[i, j] = box(p[i] * p[j]) - sums[i] * sums[j] * inv
-    normals = _smallest_eigenvectors(cov[0, 0], cov[1, 1], cov[2, 2], cov[0, 1], cov[0, 2],
-                                     cov[1, 2])
-    # Towards the camera: the normal and the viewing ray of the window's centroid point apart.
-    facing = sum(normals[..., i] * (sums[i] * inv + centre[i]) for i in range(3))
+    prod = {(i, j): box(p[i] * p[j]) for i in range(3) for j in range(i, 3)}
+    normals = _solve_symmetric(prod[0, 0], prod[1, 1], prod[2, 2], prod[0, 1], prod[0, 2],
+                               prod[1, 2], sums)
+    # Towards the camera: the normal and the window's summed points (its centroid's viewing
+    # ray) point apart.
+    facing = sum(normals[..., i] * sums[i] for i in range(3))
     normals *= np.where(facing > 0, -1.0, 1.0)[..., None]
     normals[count < MIN_POINTS] = np.nan
     return normals
