@@ -38,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "copying; images that need re-encoding are still written")
     p.add_argument("--hha", action="store_true",
                    help="also write hha/NAME.png, the HHA encoding of the depth with the camera "
-                   "(about a second per 480x640 frame), for training on HHA")
+                   "(about 0.4 s per 480x640 frame), for training on HHA")
     p.add_argument("--test-fraction", type=float, default=0.0,
                    help="fraction of frames for test.txt, drawn with --seed (default 0: all "
                    "frames in train.txt, test.txt empty)")

@@ -149,7 +149,7 @@ def load_frame(
 
     With ``depth="hha"`` the frame's HHA/NAME image is read; where the layout has no HHA/
     image for it, HHA is computed from Depth/NAME with :func:`graspsel.data.hha.hha` and the
-    camera (about a second per 480x640 frame).
+    camera (about 0.4 s per 480x640 frame).
 
     Args:
         root: the dataset folder.
