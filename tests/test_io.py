@@ -159,7 +159,7 @@ def test_bad_zlib_and_interlaced_pngs_are_refused(tmp_path):
         _png.decode(encode_png(img, 3, 8))
 
 
-def test_read_array_paths_and_channels(tmp_path):
+def test_read_array_paths_and_channels(tmp_path, monkeypatch):
     with pytest.raises(FileNotFoundError, match=r"^--depth: .*nope\.png: no such file$"):
         read_array(tmp_path / "nope.png", "--depth")
     with pytest.raises(IsADirectoryError, match=r"^--depth: .*: is a directory"):
@@ -175,6 +175,14 @@ def test_read_array_paths_and_channels(tmp_path):
     (tmp_path / "rgb.png").write_bytes(encode_png(rgb, 2, 8))
     with pytest.raises(ValueError, match="3 differing channels"):
         read_array(tmp_path / "rgb.png", "--mask")
+    # Grey with alpha, as some editors save masks: the alpha is ignored, by either reader.
+    ga = np.stack([np.arange(30, dtype=np.uint8).reshape(5, 6), np.full((5, 6), 255, np.uint8)],
+                  axis=2)
+    (tmp_path / "ga.png").write_bytes(encode_png(ga, 4, 8))
+    np.testing.assert_array_equal(read_array(tmp_path / "ga.png", "--mask"), ga[..., 0])
+    monkeypatch.setattr("graspsel.io._cv2_or_none", lambda: None)
+    np.testing.assert_array_equal(read_array(tmp_path / "ga.png", "--mask"), ga[..., 0])
+    monkeypatch.undo()
     grey3 = np.repeat(np.arange(30, dtype=np.uint8).reshape(5, 6, 1), 3, axis=2)
     (tmp_path / "grey3.png").write_bytes(encode_png(grey3, 2, 8))
     np.testing.assert_array_equal(read_array(tmp_path / "grey3.png", "--mask"), grey3[..., 0])

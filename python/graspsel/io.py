@@ -75,9 +75,10 @@ def read_image(path: str | Path, arg: str) -> np.ndarray:
             cv2 = _cv2_or_none()
             if cv2 is None:
                 image, _ = _png.decode(data)
-                # Same channel order as OpenCV's, so both readers give the same array.
-                return image[..., [2, 1, 0, *range(3, image.shape[2])]] if image.ndim == 3 \
-                    else image
+                if image.ndim == 3 and image.shape[2] >= 3:
+                    # Same channel order as OpenCV's, so both readers give the same array.
+                    image = image[..., [2, 1, 0, *range(3, image.shape[2])]]
+                return image
         except _png.PngError as exc:
             raise ValueError(f"{arg}: {path}: not a readable PNG: {exc}") from None
     elif Path(path).suffix.lower() == ".png":
