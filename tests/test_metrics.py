@@ -1,0 +1,83 @@
+"""ConfusionMatrix against a hand-computed matrix: IoU, mIoU, pixel accuracy, ignore, torch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graspsel.labels import IGNORE_INDEX
+from graspsel.metrics import ConfusionMatrix, miou_of
+
+TARGET = np.array([[0, 0, 1, 1],
+                   [2, 2, 2, IGNORE_INDEX]])
+PRED = np.array([[0, 1, 1, 1],
+                 [2, 0, 2, 3]])
+# rows true, columns predicted (the ignored pixel is not counted)
+MATRIX = np.array([[1, 1, 0, 0],
+                   [0, 2, 0, 0],
+                   [1, 0, 2, 0],
+                   [0, 0, 0, 0]])
+
+
+def test_hand_computed():
+    cm = ConfusionMatrix(4).update(PRED, TARGET)
+    assert np.array_equal(cm.matrix, MATRIX)
+    iou = cm.iou()
+    # class 0: tp 1, union 1 + 1 + 1 = 3; class 1: tp 2, union 3; class 2: 2 / 3; class 3: none
+    assert iou[:3] == pytest.approx([1 / 3, 2 / 3, 2 / 3])
+    assert np.isnan(iou[3])
+    assert cm.miou() == pytest.approx((1 / 3 + 2 / 3 + 2 / 3) / 3)
+    assert cm.pixel_accuracy() == pytest.approx(5 / 7)
+    assert cm.class_accuracy()[:3] == pytest.approx([0.5, 1.0, 2 / 3])
+    d = cm.to_dict(["a", "b", "c", "d"])
+    assert d == {"miou": pytest.approx(5 / 9), "pixel_accuracy": pytest.approx(5 / 7),
+                 "iou": {"a": pytest.approx(1 / 3), "b": pytest.approx(2 / 3),
+                         "c": pytest.approx(2 / 3), "d": None}}
+    assert miou_of(PRED, TARGET, 4) == pytest.approx(5 / 9)
+
+
+def test_predicted_but_absent_class_counts():
+    # class 3 is predicted but never true: IoU 0, and it pulls the mean down
+    cm = ConfusionMatrix(4).update(np.array([3, 0]), np.array([0, 0]))
+    assert cm.iou()[3] == 0.0 and cm.iou()[0] == 0.5
+    assert cm.miou() == pytest.approx(0.25)
+
+
+def test_accumulates_and_torch_inputs():
+    torch = pytest.importorskip("torch")
+    cm = ConfusionMatrix(4)
+    cm.update(torch.from_numpy(PRED), torch.from_numpy(TARGET))
+    cm.update(PRED, TARGET)
+    assert np.array_equal(cm.matrix, 2 * MATRIX)
+    other = ConfusionMatrix(4).update(PRED, TARGET)
+    other += cm
+    assert np.array_equal(other.matrix, 3 * MATRIX)
+    cm.reset()
+    assert cm.matrix.sum() == 0 and np.isnan(cm.pixel_accuracy()) and np.isnan(cm.miou())
+    assert cm.all_reduce() is cm  # no process group: unchanged
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="num_classes"):
+        ConfusionMatrix(0)
+    cm = ConfusionMatrix(3)
+    with pytest.raises(ValueError, match="shape"):
+        cm.update(np.zeros((2, 2)), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="pred holds class 3"):
+        cm.update(np.array([3]), np.array([0]))
+    with pytest.raises(ValueError, match="target holds label 7"):
+        cm.update(np.array([0]), np.array([7]))
+    with pytest.raises(ValueError, match="class_names"):
+        cm.to_dict(["a"])
+
+
+def test_png(tmp_path):
+    pytest.importorskip("cv2")
+    import cv2
+
+    cm = ConfusionMatrix(4).update(PRED, TARGET)
+    path = cm.save_png(tmp_path / "cm.png", ["background", "outer", "inner", "cloth"])
+    img = cv2.imread(str(path))
+    assert img is not None and img.shape[0] > 300
+    big = ConfusionMatrix(40).update(np.arange(40), np.arange(40))
+    assert cv2.imread(str(big.save_png(tmp_path / "big.png"))) is not None
