@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -410,3 +412,33 @@ def test_models_param_groups_no_decay_on_norms_and_biases():
         models.param_groups(model, -1.0)
     with pytest.raises(TypeError, match="model"):
         models.param_groups([1], 0.0)  # type: ignore[arg-type]
+
+
+def test_models_shipping_checkpoint_is_float16_and_predicts_like_the_original(tmp_path):
+    from graspsel.checkpoint import default_normalization, load_checkpoint, save_checkpoint
+    from graspsel.segmenter import Segmenter
+
+    torch.manual_seed(0)
+    model = models.create("bifcnet", backbone="resnet18_slim", decoder_channels=32).eval()
+    source = tmp_path / "last.pt"
+    save_checkpoint(source, model_name=model.registry_name, model_kwargs=model.registry_kwargs,
+                    state_dict=model.state_dict(), normalization=default_normalization(),
+                    epoch=5, optimizer={"state": {}, "param_groups": []}, config={"lr": 0.1})
+    target = models.write_shipping_checkpoint(source, tmp_path / "ship.pt",
+                                              extra_config={"data": "synthetic"})
+    data = load_checkpoint(target)
+    assert data["optimizer"] is None and data["epoch"] == 5
+    assert data["config"] == {"lr": 0.1, "data": "synthetic", "storage_dtype": "float16"}
+    dtypes = {v.dtype for v in data["state_dict"].values()}
+    assert dtypes == {torch.float16, torch.int64}  # num_batches_tracked stays an integer
+    assert os.path.getsize(target) < 0.6 * os.path.getsize(source)
+    rgb = torch.rand(1, 3, 40, 48)
+    depth = torch.rand(1, 1, 40, 48)
+    full = Segmenter.from_checkpoint(source, device="cpu").module.model
+    half = Segmenter.from_checkpoint(target, device="cpu").module.model
+    assert next(half.parameters()).dtype == torch.float32  # storage only
+    with torch.no_grad():
+        a, b = full(rgb, depth), half(rgb, depth)
+    assert (a - b).abs().max() <= 1e-2 * a.abs().max()
+    with pytest.raises(ValueError, match="dtype"):
+        models.shipping_state_dict(model.state_dict(), "int8")

@@ -10,6 +10,7 @@ from graspsel.models.bifcnet import (
 )
 from graspsel.models.encoders import BACKBONES, MobileNetV3Encoder, ResNetEncoder, make_encoder
 from graspsel.models.params import param_groups
+from graspsel.models.shipping import shipping_state_dict, write_shipping_checkpoint
 
 __all__ = [
     "BACKBONES",
@@ -24,5 +25,7 @@ __all__ = [
     "make_encoder",
     "param_groups",
     "register_model",
+    "shipping_state_dict",
     "stacking",
+    "write_shipping_checkpoint",
 ]
