@@ -244,7 +244,9 @@ class Pipeline:
                 f"depth must be uint16/uint32 (sensor units) or float32/float64 (metres), got "
                 f"{depth.dtype}"
             )
-        valid = metres[metres > 0]
+        # Every 7th valid pixel is plenty for a plausibility check, at a fraction of the cost.
+        valid = metres.ravel()[::7]
+        valid = valid[valid > 0]
         if valid.size:
             median = float(np.median(valid))
             if not MIN_MEDIAN_DEPTH_M <= median <= MAX_MEDIAN_DEPTH_M:

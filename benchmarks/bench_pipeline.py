@@ -1,0 +1,119 @@
+"""Time per frame of graspsel.Pipeline on this CPU: segmentation, selection, and selection's share.
+
+Prints one JSON object: for synthetic 480x640 scenes, the median over repeats of the
+pipeline's own timings (input checks, segmentation, selection, total) and selection's share
+of segmentation + selection (the target is under 1 %), with selection timed both on the
+model's predicted mask and on the scene's exact labels (what a well-trained model's mask
+looks like; an untrained model's mask can be empty or all noise).
+
+The model is the shipped one (``Segmenter.default()``) or ``--checkpoint``; without either it
+is an untrained, seeded BiFCNet of the default recipe's architecture (ResNet-18), which costs
+the same to run as a trained one.
+
+    .venv/bin/python benchmarks/bench_pipeline.py [--repeats 5] [--size 480 640] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def load_model(checkpoint: str | None, seed: int) -> tuple[object, dict]:
+    import torch
+
+    from graspsel.segmenter import Segmenter
+
+    if checkpoint:
+        return Segmenter.from_checkpoint(checkpoint, device="cpu"), {"checkpoint": checkpoint}
+    try:
+        seg = Segmenter.default(device="cpu")
+        return seg, {"shipped_model": str(getattr(seg, "path", "Segmenter.default()"))}
+    except (AttributeError, FileNotFoundError) as exc:
+        from graspsel.checkpoint import default_normalization
+        from graspsel.models import create
+
+        torch.manual_seed(seed)
+        model = create("bifcnet", backbone="resnet18")
+        return Segmenter(model, default_normalization(), device="cpu"), {
+            "untrained": "bifcnet resnet18, seeded", "why": f"no shipped model ({exc})"}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--size", type=int, nargs=2, default=(480, 640), metavar=("H", "W"))
+    ap.add_argument("--scenes", type=int, default=2, help="synthetic scenes (seeds 0..N-1)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
+    ap.add_argument("--checkpoint")
+    args = ap.parse_args()
+
+    import numpy as np
+    import torch
+
+    import graspsel
+    from graspsel.pipeline import Pipeline
+    from graspsel.synth import generate_scene
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    segmenter, model_info = load_model(args.checkpoint, seed=0)
+    per_scene = []
+    for seed in range(args.scenes):
+        scene = generate_scene(seed, size=tuple(args.size))
+        pipe = Pipeline(segmenter, camera=scene.camera, T_base_camera=scene.T_base_camera)
+        pipe.grasps(scene.rgb, scene.depth)  # warm-up: first-call allocations
+        runs = [pipe.grasps(scene.rgb, scene.depth) for _ in range(args.repeats)]
+        timings = {k: statistics.median(r.timings[k] for r in runs)
+                   for k in ("prepare", "segment", "select", "total")}
+        depth_m = pipe.depth_metres(scene.depth, scene.depth.shape)
+        on_labels = []
+        for _ in range(max(args.repeats, 20)):
+            t0 = time.perf_counter()
+            pipe.select(scene.label, depth_m)
+            on_labels.append(time.perf_counter() - t0)
+        select_labels = statistics.median(on_labels)
+        seg = timings["segment"]
+        per_scene.append({
+            "seed": seed,
+            "seconds": {k: round(v, 6) for k, v in timings.items()},
+            "select_on_labels_s": round(select_labels, 6),
+            "select_share": round(timings["select"] / (seg + timings["select"]), 6),
+            "select_share_on_labels": round(select_labels / (seg + select_labels), 6),
+            "grasps_on_prediction": len(runs[0].grasps),
+            "grasps_on_labels": len(pipe.select(scene.label, depth_m)[0].grasps),
+        })
+    seg = statistics.median(s["seconds"]["segment"] for s in per_scene)
+    sel = statistics.median(s["seconds"]["select"] for s in per_scene)
+    sel_l = statistics.median(s["select_on_labels_s"] for s in per_scene)
+    worst = max(max(s["select_share"], s["select_share_on_labels"]) for s in per_scene)
+    print(json.dumps({
+        "benchmark": "pipeline",
+        "machine": {"cpu": platform.processor() or platform.machine(),
+                    "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+                    "torch": torch.__version__, "graspsel": graspsel.__version__,
+                    "numpy": np.__version__,
+                    "load_average_1min": round(os.getloadavg()[0], 2)},
+        "model": model_info,
+        "size": list(args.size),
+        "repeats": args.repeats,
+        "median": {"segment_s": round(seg, 6), "select_s": round(sel, 6),
+                   "select_on_labels_s": round(sel_l, 6),
+                   "select_share": round(sel / (seg + sel), 6),
+                   "select_share_on_labels": round(sel_l / (seg + sel_l), 6)},
+        "target": "selection under 1 % of segmentation + selection",
+        "meets_target": worst < 0.01,
+        "per_scene": per_scene,
+    }, indent=2))
+
+
+if __name__ == "__main__":
+    main()
