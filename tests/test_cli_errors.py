@@ -129,6 +129,16 @@ def test_torch_device_names_the_argument():
             torch_device(f"cuda:{99}")
 
 
+def test_a_bad_device_is_one_line(tmp_path, capsys):
+    pytest.importorskip("torch")
+    rc = main(["demo", "--device", "gpu-please", "--out", str(tmp_path), "--size", "32", "48",
+               "--no-trial"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1, err
+    assert err.startswith("graspsel demo: error: --device: 'gpu-please' is not a torch device")
+    assert list(tmp_path.iterdir()) == []
+
+
 # ---------------------------------------------------------------------------------------------
 # graspsel select: each kind of bad input
 
