@@ -24,6 +24,7 @@ from graspsel.train.losses import (  # noqa: E402
     lovasz_softmax,
 )
 from tiny_dataset import (  # noqa: E402
+    ROOT,
     TINY,
     check_resume_is_exact,
     train_tiny,
@@ -198,3 +199,33 @@ def test_losses_ignore_and_perfect_prediction():
     assert float(lovasz_softmax(hard, t)) == pytest.approx(0.75, abs=1e-5)
     all_ignored = torch.full((1, 3, 3), IGNORE_INDEX)
     assert float(SegmentationLoss(dice=1, lovasz=1)(torch.randn(1, 4, 3, 3), all_ignored)) == 0
+
+
+def test_nyudv2_recipe_dispatches_to_the_nyu_reader(tmp_path):
+    # The paper's NYUDv2 recipe, shrunk: data.format nyudv2 reads RGB/, HHA/, Label/ with
+    # graspsel.data.nyu; 40 classes, void (0) ignored, 3-channel HHA depth.
+    import cv2
+
+    root = tmp_path / "nyu"
+    for sub in ("RGB", "HHA", "Label"):
+        (root / sub).mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        cv2.imwrite(str(root / "RGB" / f"{i}.png"), rng.integers(0, 255, (32, 48, 3), np.uint8))
+        cv2.imwrite(str(root / "HHA" / f"{i}.png"), rng.integers(0, 255, (32, 48, 3), np.uint8))
+        cv2.imwrite(str(root / "Label" / f"{i}.png"), rng.integers(0, 41, (32, 48), np.uint8))
+    (root / "train.txt").write_text("0\n1\n")
+    (root / "test.txt").write_text("2\n")
+    from graspsel.train import load_config, main
+
+    config = load_config(ROOT / "training" / "configs" / "paper-nyudv2.yaml", [
+        "model.backbone=resnet18_slim", "model.kwargs={decoder_channels: 32}", "train.epochs=1",
+        "train.batch_size=2", "augment.mode=standard", "augment.crop=[32, 32]",
+        "data.workers=0", "train.progress=false", "augment.grid_every=0"])
+    model = main(config, root, tmp_path / "run")
+    assert model.num_classes == 40 and model.depth_channels == 3
+    ckpt = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert len(ckpt["normalization"]["depth_mean"]) == 3
+    assert ckpt["normalization"]["depth_scale"] is None
+    names = [k[4:] for k in ckpt["history"][0] if k.startswith("iou_")]
+    assert len(names) == 40 and names[0] == "wall"
