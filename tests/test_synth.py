@@ -271,3 +271,50 @@ def test_synth_command(tmp_path):
     assert depth.dtype == np.uint16 and depth.shape == (48, 64)
     assert (out / "train.txt").exists() and (out / "test.txt").exists()
     assert main(["synth", "--out", str(out), "--count", "-1"]) == 2
+
+
+def test_collar_is_interlined_and_clipped_with_the_panel():
+    from graspsel.synth.scene import hang_vertices, make_hanger
+
+    g = garment.build_garment(garment.GarmentParams())
+    ids = g.collar_grid
+    assert ids.shape[1] >= 3 and np.all(g.vertex_part[ids[:, 1:]] == garment.COLLAR)
+    pairs = cloth.interlining_pairs(g)
+    # Every pair touches the collar band (its neckline row included); the outer edge row is tied
+    # to the collar only.
+    assert np.all(np.isin(pairs, ids).any(axis=1))
+    edge = np.isin(pairs, ids[:, -1]).any(axis=1)
+    assert np.all((g.vertex_part[pairs[edge]] == garment.COLLAR).all(axis=1))
+    soft = cloth.build_model(g, bend=0.02)
+    stiff = cloth.build_model(g, bend=0.02, collar_bend=0.8)
+    assert stiff.n_constraints > soft.n_constraints
+    assert len(stiff.bending[0]) < len(soft.bending[0])  # collar bending moved to the stiff set
+    with pytest.raises(ValueError, match="collar_bend"):
+        cloth.build_model(g, collar_bend=1.5)
+    # The clip holds the collar lying on the back panel too, and nothing starts inside the bar.
+    hang = hang_vertices(g, 0.0, 0.08)
+    assert (g.vertex_part[hang] == garment.COLLAR).any()
+    x = np.stack([-g.rest[:, 2], -g.rest[:, 0], g.rest[:, 1]], axis=1)
+    bar = make_hanger(x[hang]).capsules[0]
+    ab = bar.b - bar.a
+    t = np.clip((x - bar.a) @ ab / (ab @ ab), 0, 1)
+    dist = np.linalg.norm(x - (bar.a + t[:, None] * ab), axis=1)
+    assert dist.min() > bar.radius + 0.5 * soft.thickness
+
+
+def test_stiff_collar_keeps_its_shape_when_hung():
+    g = garment.build_garment(garment.GarmentParams())
+    top = np.nonzero((g.vertex_part == garment.BACK) & (g.pattern[:, 1] > -0.03))[0]
+    ids = g.collar_grid
+    span = []
+    for collar_bend in (None, 0.8):
+        m = cloth.build_model(g, bend=0.01, collar_bend=collar_bend)
+        x = np.stack([-g.rest[:, 2], -g.rest[:, 0], 1.0 + g.rest[:, 1]], axis=1)
+        t = cloth.make_tethers(m, top)
+        v = np.zeros_like(x)
+        for _ in range(30):
+            x, v = cloth.step(m, x, v, pinned=top, pinned_pos=x[top].copy(), tethers=t)
+        # Distance across the collar band, neckline to edge, over its flat width.
+        span.append(np.linalg.norm(x[ids[:, -1]] - x[ids[:, 0]], axis=1).mean())
+    flat = g.params.collar_width
+    assert abs(span[1] - flat) < abs(span[0] - flat) + 1e-3

@@ -110,6 +110,50 @@ def _bending_pairs(garment: Garment) -> np.ndarray:
     return np.unique(out, axis=0)
 
 
+def interlining_pairs(garment: Garment) -> np.ndarray:
+    """Extra distance constraints that make the collar a stiff, interlined band, as (i, j).
+
+    A shirt collar is two layers of cloth with an interlining between them: far stiffer in
+    bending than the body cloth, and it keeps its fold over the neckline. On the collar's
+    (ring x rows) grid this adds pairs two vertices apart along the ring and across the rows
+    (bending over a span of two edges, which the triangle-pair bending does not reach) and
+    both diagonals of every cell; and it ties each collar vertex that is not on the neckline
+    or the outer edge to the nearest panel vertex under it in the flat, folded rest state (the
+    fold's opening angle). The outer edge row stays untied, so the edge can lift off the panel
+    as a real collar's does.
+    """
+    ids = garment.collar_grid
+    if ids is None or ids.shape[1] < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs = [
+        np.stack([ids[:-2].ravel(), ids[2:].ravel()], 1),
+        np.stack([ids[:-1, :-1].ravel(), ids[1:, 1:].ravel()], 1),
+        np.stack([ids[1:, :-1].ravel(), ids[:-1, 1:].ravel()], 1),
+    ]
+    if ids.shape[1] > 2:
+        pairs.append(np.stack([ids[:, :-2].ravel(), ids[:, 2:].ravel()], 1))
+    tied = ids[:, 1:-1].ravel()
+    if len(tied):
+        from graspsel._optional import require
+
+        spatial = require("scipy.spatial")
+        panel = np.nonzero(garment.vertex_part != 2)[0]
+        panel = panel[~np.isin(panel, ids[:, 0])]
+        # Nearest panel vertex on the collar's side of the garment (the layer it lies on).
+        rest = garment.rest
+        for sign in (1.0, -1.0):
+            mine = tied[np.sign(rest[tied, 2]) == sign]
+            under = panel[np.sign(rest[panel, 2]) == sign]
+            if len(mine) == 0 or len(under) == 0:
+                continue
+            d, k = spatial.cKDTree(garment.pattern[under]).query(garment.pattern[mine])
+            ok = d < garment.params.spacing
+            pairs.append(np.stack([mine[ok], under[k[ok]]], 1))
+    out = np.concatenate(pairs).astype(np.int64)
+    out.sort(axis=1)
+    return np.unique(out[out[:, 0] != out[:, 1]], axis=0)
+
+
 def _colour(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
     """Greedy edge colouring: no two constraints of one colour share a vertex."""
     used = [0] * n  # bit mask of colours taken at each vertex
@@ -158,6 +202,7 @@ def build_model(
     thickness: float = 0.01,
     iterations: int = 10,
     substeps: int = 5,
+    collar_bend: float | None = None,
 ) -> ClothModel:
     """Constraints, masses and collision exclusions of a garment.
 
@@ -170,6 +215,10 @@ def build_model(
         iterations: constraint projections per time step (substeps x sweeps) the stiffnesses
             are meant for; a stiffness k is applied as 1 - (1 - k)^(1/iterations) per
             projection so that it does not depend on the solver settings.
+        substeps: substeps per time step (the soft bending is projected once per substep).
+        collar_bend: stiffness of the collar's bending and interlining constraints (see
+            :func:`interlining_pairs`), solved Gauss-Seidel with the stretch constraints;
+            None treats the collar as body cloth (generator version 1).
     """
     if not 0 < stretch <= 1:
         raise ValueError(f"stretch must be in (0, 1], got {stretch}")
@@ -181,21 +230,32 @@ def build_model(
         raise ValueError(f"thickness must be positive, got {thickness}")
     if iterations < 1 or substeps < 1:
         raise ValueError("iterations and substeps must be at least 1")
+    if collar_bend is not None and not 0 <= collar_bend <= 1:
+        raise ValueError(f"collar_bend must be in [0, 1], got {collar_bend}")
     tri = garment.triangles
     n = garment.n_vertices
     pat = garment.pattern
     uniq, _ = _edges(tri)
     bends = _bending_pairs(garment)
-    i = np.concatenate([uniq[:, 0], bends[:, 0]])
-    j = np.concatenate([uniq[:, 1], bends[:, 1]])
+    stiff = np.zeros((0, 2), dtype=np.int64)
+    if collar_bend is not None:
+        on_collar = (garment.vertex_part[bends] == 2).any(axis=1)
+        stiff = np.concatenate([bends[on_collar], interlining_pairs(garment)])
+        stiff = np.unique(stiff, axis=0)
+        bends = bends[~on_collar]
+    n_edges = len(uniq)
+    i = np.concatenate([uniq[:, 0], stiff[:, 0], bends[:, 0]])
+    j = np.concatenate([uniq[:, 1], stiff[:, 1], bends[:, 1]])
     rest = np.linalg.norm(pat[i] - pat[j], axis=1)
     # The collar lies folded on the panel: its rest shape is its layered rest position, not the
     # pattern (where folded-over points coincide).
-    is_bend = np.arange(len(i)) >= len(uniq)
+    is_bend = np.arange(len(i)) >= n_edges + len(stiff)
+    is_stiff = (np.arange(len(i)) >= n_edges) & ~is_bend
     rest3 = np.linalg.norm(garment.rest[i] - garment.rest[j], axis=1)
-    rest = np.where(is_bend, np.maximum(rest, rest3), rest)
+    rest = np.where(is_bend | is_stiff, np.maximum(rest, rest3), rest)
     per_step = np.where(is_bend, substeps, iterations)
-    k_per_iter = 1.0 - (1.0 - np.where(is_bend, bend, stretch)) ** (1.0 / per_step)
+    k_step = np.where(is_bend, bend, np.where(is_stiff, collar_bend or 0.0, stretch))
+    k_per_iter = 1.0 - (1.0 - k_step) ** (1.0 / per_step)
     st = ~is_bend
     colour = _colour(i[st], j[st], n)
     colours = []
@@ -225,7 +285,7 @@ def build_model(
         thickness=thickness,
         mass=float(mass.sum()),
         edges=uniq,
-        edge_rest=rest[: len(uniq)],
+        edge_rest=rest[:n_edges],
         n_constraints=len(i),
     )
 

@@ -68,6 +68,8 @@ class Garment:
         vertex_part: (N,) part of each vertex (seam vertices count as FRONT).
         front_area: area of the flat front panel, square metres.
         params: the shape parameters.
+        collar_grid: (n_ring, n_rows) vertex ids of the collar band, ring order (left front tip,
+            round the back, right front tip) by rows (row 0 = the neckline, last = the edge).
     """
 
     rest: np.ndarray
@@ -79,6 +81,7 @@ class Garment:
     vertex_part: np.ndarray
     front_area: float
     params: GarmentParams
+    collar_grid: np.ndarray | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -384,4 +387,5 @@ def build_garment(p: GarmentParams) -> Garment:
         vertex_part=vertex_part.astype(np.int8),
         front_area=front_area,
         params=p,
+        collar_grid=ids,
     )

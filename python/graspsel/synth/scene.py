@@ -19,15 +19,21 @@ from graspsel.synth.garment import (
 )
 
 # Bumped whenever a change alters the output for a given seed; stored with every scene.
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 
 # Optical frame axes in the base frame for a camera looking along base +x (SPEC §1): optical
 # x = -base y, optical y = -base z, optical z = base x. Columns are the optical axes.
 R_BASE_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
+# Stiffness range of the interlined collar's bending constraints (cloth.interlining_pairs): a
+# collar is several times stiffer than the body cloth (0.005-0.08 here) and keeps its fold.
+COLLAR_BEND = (0.6, 0.9)
+
 BAR_RADIUS = 0.006
-# Gap between the back layer and the bar behind it.
-BAR_GAP = 0.013
+# Gap between the rearmost clipped layer and the bar's surface: more than the half cloth
+# thickness that capsule contacts keep free (cloth.step's margin), so nothing clipped starts
+# inside the bar.
+BAR_CLEARANCE = 0.007
 
 
 @dataclass(frozen=True)
@@ -94,6 +100,7 @@ class SceneParams:
     image_noise: float
     sensor: kinect.KinectParams
     drape_steps: int
+    collar_bend: float | None = None
     version: int = GENERATOR_VERSION
 
     def to_dict(self) -> dict[str, Any]:
@@ -207,10 +214,13 @@ def _colour(rng: np.random.Generator) -> tuple[float, float, float]:
 
 def hang_vertices(g: Garment, hang_x: float, hang_width: float) -> np.ndarray:
     """The vertices clipped to the hanger: the top of the back panel within ``hang_width`` of
-    pattern x = ``hang_x``.
+    pattern x = ``hang_x``, and the collar folded down over it there.
 
     The paper changes the hanging point by hand for every frame and keeps the collar in view;
-    clipping the back neck at a random place along it, over a random width, does both.
+    clipping the back neck at a random place along it, over a random width, does both. A clip
+    closes on every layer at the neck: the back panel and the collar lying on it (generator
+    version 1 clipped the panel alone and left the collar between the panel and the bar, which
+    pushed it through the panel).
     """
     p = g.pattern
     top = (g.vertex_part == BACK) | np.isin(
@@ -222,6 +232,12 @@ def hang_vertices(g: Garment, hang_x: float, hang_width: float) -> np.ndarray:
         d = np.where(near, np.abs(p[:, 0] - hang_x), np.inf)
         sel = np.zeros(len(p), dtype=bool)
         sel[np.argsort(d)[:2]] = True
+    # The back half of the collar lies behind the back panel (rest z < 0) over the same strip,
+    # within the same depth below the neck.
+    lo, hi = p[sel, 0].min(), p[sel, 0].max()
+    collar_back = (g.vertex_part == COLLAR) & (g.rest[:, 2] < 0)
+    jaw = p[:, 1] > -g.params.neck_back - 0.03
+    sel |= collar_back & jaw & (p[:, 0] >= lo - 0.01) & (p[:, 0] <= hi + 0.01)
     return np.nonzero(sel)[0]
 
 
@@ -251,6 +267,9 @@ def sample_params(
     cloth_c = _colour(rng)
     kind = ["plain", "plain", "stripes", "checks", "dots"][int(rng.integers(5))]
     collar_c = cloth_c if rng.random() < 0.7 else _colour(rng)
+    # Drawn from a stream of its own so that everything else a seed gives stays as in version 1.
+    collar_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x636F6C6C]))
+    collar_bend = float(collar_rng.uniform(*COLLAR_BEND))
     return SceneParams(
         seed=int(seed),
         size=(int(size[0]), int(size[1])),
@@ -281,11 +300,17 @@ def sample_params(
         image_noise=float(rng.uniform(1.0, 4.0)),
         sensor=kinect.sample_kinect_params(rng),
         drape_steps=int(drape_steps),
+        collar_bend=collar_bend,
     )
 
 
-def make_hanger(clipped: np.ndarray) -> Hanger:
-    """The clip bar just behind the clipped vertices (base-frame positions), spanning them."""
+def make_hanger(clipped: np.ndarray, clearance: float = BAR_CLEARANCE) -> Hanger:
+    """The clip bar just behind the clipped vertices (base-frame positions), spanning them.
+
+    Args:
+        clipped: (K, 3) positions of the clipped vertices.
+        clearance: gap between the rearmost clipped layer and the bar's surface, metres.
+    """
     c = clipped.mean(axis=0)
     # Bar axis: the clipped line's horizontal direction (base y after the garment's yaw).
     d = clipped[np.argmax(clipped[:, 1])] - clipped[np.argmin(clipped[:, 1])]
@@ -293,7 +318,8 @@ def make_hanger(clipped: np.ndarray) -> Hanger:
     n = np.linalg.norm(d)
     d = d / n if n > 1e-6 else np.array([0.0, 1.0, 0.0])
     half = max(0.5 * n, 0.0) + 0.02
-    behind = np.array([BAR_GAP, 0.0, -0.005])
+    # Behind the rearmost clipped layer (base +x is away from the robot), with clearance.
+    behind = np.array([clipped[:, 0].max() - c[0] + BAR_RADIUS + clearance, 0.0, -0.005])
     centre = c + behind
     return Hanger(
         hook=c,
@@ -335,7 +361,13 @@ def drape(params: SceneParams, garment: Garment | None = None) -> GarmentState:
         garment: the mesh, if already built from ``params.garment``.
     """
     g = garment if garment is not None else build_garment(params.garment)
-    model = cloth.build_model(g, stretch=params.stretch, bend=params.bend, density=params.density)
+    model = cloth.build_model(
+        g,
+        stretch=params.stretch,
+        bend=params.bend,
+        density=params.density,
+        collar_bend=params.collar_bend,
+    )
     rng = np.random.default_rng(np.random.SeedSequence([params.seed, 0x64726170]))
     hang = hang_vertices(g, params.hang_x, params.hang_width)
     x = _place(params, g, hang, rng)
