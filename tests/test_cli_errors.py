@@ -38,13 +38,13 @@ def _bad_argv(name: str, parser: argparse.ArgumentParser, bad: str) -> list[str]
     return argv
 
 
-def _assert_one_error_line(name, rc, err, bad):
+def _assert_one_error_line(name, rc, err):
     assert rc == 2, (name, err)
     assert "Traceback" not in err, err
     last = err.strip().splitlines()[-1]
     assert last.startswith(f"graspsel {name}: error: "), (name, err)
     # The line names what was wrong: the path or the argument.
-    assert "notadir" in last or " --" in last or last.split(": ")[2].startswith("--"), last
+    assert "notadir" in last or " --" in last, last
 
 
 @pytest.mark.parametrize("name", sorted(_COMMANDS))
@@ -53,7 +53,7 @@ def test_every_command_refuses_a_bad_path_in_one_line(name, tmp_path, capsys):
     bad = str(tmp_path / "notadir" / "x.json")
     argv = _bad_argv(name, _subparsers()[name], bad)
     rc = main(argv)
-    _assert_one_error_line(name, rc, capsys.readouterr().err, bad)
+    _assert_one_error_line(name, rc, capsys.readouterr().err)
 
 
 @pytest.mark.parametrize("name", sorted(_COMMANDS))
@@ -77,7 +77,7 @@ def test_every_command_refuses_a_missing_input_in_one_line(name, tmp_path, capsy
             argv += [action.option_strings[0], str(tmp_path / "outputs" / action.dest)]
     (tmp_path / "notadir").mkdir()
     rc = main(argv)
-    _assert_one_error_line(name, rc, capsys.readouterr().err, "notadir")
+    _assert_one_error_line(name, rc, capsys.readouterr().err)
 
 
 def test_usage_errors_are_one_line_too(capsys):
