@@ -219,8 +219,21 @@ def poly_schedule(total_iters: int, power: float, warmup_iters: int = 0) -> Call
 # ---------------------------------------------------------------------------- one epoch
 
 
-def _autocast(device: torch.device, enabled: bool) -> Any:
-    return torch.autocast(device_type=device.type, dtype=torch.float16, enabled=enabled)
+def _autocast(device: torch.device, dtype: torch.dtype | None) -> Any:
+    """Autocast to ``dtype`` on ``device``, or nothing for None."""
+    if dtype is None:
+        return torch.autocast(device_type=device.type, enabled=False)
+    return torch.autocast(device_type=device.type, dtype=dtype)
+
+
+def amp_dtype(train: Mapping[str, Any], device: torch.device) -> torch.dtype | None:
+    """The autocast dtype of the training forward pass: ``train.amp_dtype`` on CUDA when
+    ``train.amp``; bfloat16 on CPU when ``train.amp_cpu``; else None (float32)."""
+    if device.type == "cuda" and train["amp"]:
+        return torch.bfloat16 if train.get("amp_dtype") == "bfloat16" else torch.float16
+    if device.type == "cpu" and train.get("amp_cpu"):
+        return torch.bfloat16
+    return None
 
 
 def train_one_epoch(
@@ -233,7 +246,7 @@ def train_one_epoch(
     epoch: int,
     *,
     scaler: Any = None,
-    amp: bool = False,
+    amp: torch.dtype | None = None,
     augmenter: Any = None,
     teacher: Any = None,
     grad_clip: float | None = None,
@@ -253,8 +266,8 @@ def train_one_epoch(
         loader: yields tensor-level batches.
         device: where the model is.
         epoch: the epoch number (0-based), for the progress bar.
-        scaler: ``torch.amp.GradScaler`` (a disabled one on CPU).
-        amp: autocast the forward pass (CUDA only).
+        scaler: ``torch.amp.GradScaler`` (enabled for float16 autocast only).
+        amp: the autocast dtype of the forward pass, or None.
         augmenter: an ``AdversarialAugmenter`` or None.
         teacher: its ``EMATeacher``.
         grad_clip: clip the gradient norm to this, if given.
@@ -326,14 +339,14 @@ def evaluate(
     *,
     pad_multiple: int = 16,
     rgb_fill: Any = (0.485, 0.456, 0.406),
-    amp: bool = False,
 ) -> ConfusionMatrix:
     """Segment every frame of ``loader`` at its full size and count a confusion matrix (summed
     over processes under torch.distributed).
 
     Frames are padded on the bottom and right to a multiple of ``pad_multiple`` with the mean
     colour and "no depth", as ``graspsel.Segmenter`` does at inference, so training-time
-    scores are the scores of the model a user loads.
+    scores are the scores of the model a user loads; for the same reason it runs in float32
+    whatever the training autocast.
 
     Args:
         model: the tensor-level model (``model(rgb01, depth) -> logits``), not DDP-wrapped.
@@ -342,7 +355,6 @@ def evaluate(
         num_classes: number of classes.
         pad_multiple: the encoder's output stride.
         rgb_fill: the padding colour in [0, 1].
-        amp: autocast (CUDA only).
     """
     was_training = model.training if isinstance(model, nn.Module) else False
     if isinstance(model, nn.Module):
@@ -358,8 +370,7 @@ def evaluate(
         if ph or pw:
             rgb = nn.functional.pad(rgb - fill, (0, pw, 0, ph)) + fill
             depth = nn.functional.pad(depth, (0, pw, 0, ph))
-        with _autocast(device, amp):
-            logits = model(rgb, depth)[..., :h, :w]
+        logits = model(rgb, depth)[..., :h, :w]
         cm.update(logits.argmax(1), label)
     if was_training and isinstance(model, nn.Module):
         model.train()
@@ -441,7 +452,7 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
                              f"{procs.world} processes (it is the global batch size)")
         if t["sync_bn"] and procs.distributed and device.type != "cuda":
             raise ValueError("config: train.sync_bn: SyncBatchNorm needs CUDA processes")
-        amp = bool(t["amp"]) and device.type == "cuda"
+        amp = amp_dtype(t, device)
         torch.manual_seed(t["seed"])
         np.random.seed(t["seed"] % 2**32)  # noqa: NPY002 (third-party code draws from it)
         import random
@@ -532,7 +543,7 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
         total_iters = t["epochs"] * len(loader)
         scheduler = torch.optim.lr_scheduler.LambdaLR(
             optimizer, poly_schedule(total_iters, t["poly_power"], t["warmup_iters"]))
-        scaler = torch.amp.GradScaler(device.type, enabled=amp)
+        scaler = torch.amp.GradScaler(device.type, enabled=amp == torch.float16)
 
         augmenter = teacher = None
         if a["mode"] == "adversarial":
@@ -580,7 +591,7 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
             _log(f"{name} {saved_kwargs} ({n_params / 1e6:.1f} M parameters) on {device}, "
                  f"{procs.world} process(es), {len(train_set)} training / {len(val_set)} "
                  f"validation frames, epochs {start_epoch + 1}..{stop} of {t['epochs']}, "
-                 f"augment {a['mode']}, amp {amp}")
+                 f"augment {a['mode']}, autocast {amp or 'off'}")
 
         for epoch in range(start_epoch, stop):
             sampler.set_epoch(epoch)
@@ -605,7 +616,7 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
             if (epoch + 1) % t["eval_every"] == 0 or is_last:
                 cm = evaluate(net, val_loader, device, num_classes,
                               pad_multiple=cfg["eval"]["pad_multiple"],
-                              rgb_fill=normalization["rgb_mean"], amp=amp)
+                              rgb_fill=normalization["rgb_mean"])
                 scores = cm.to_dict(class_names)
                 row["val_miou"] = scores["miou"]
                 row["val_pixel_accuracy"] = scores["pixel_accuracy"]
