@@ -100,6 +100,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
     },
     "eval": {
         "pad_multiple": Key(int, 16),
+        "max_frames": Key(int, None, nullable=True,
+                          help="validate on so many frames spread over the split (training)"),
     },
 }
 
@@ -275,7 +277,8 @@ def validate(config: Mapping[str, Any]) -> None:
                                   ("train.warmup_iters", t["warmup_iters"], 0),
                                   ("augment.grid_every", a["grid_every"], 0),
                                   ("model.num_classes", config["model"]["num_classes"], 1),
-                                  ("eval.pad_multiple", config["eval"]["pad_multiple"], 1)):
+                                  ("eval.pad_multiple", config["eval"]["pad_multiple"], 1),
+                                  ("eval.max_frames", config["eval"]["max_frames"] or 1, 1)):
         if value < minimum:
             raise ValueError(f"config: {where}: must be at least {minimum}, got {value}")
     if t["lr"] <= 0:

@@ -400,8 +400,11 @@ def write_metrics_csv(path: str | Path, history: list[dict[str, Any]]) -> Path:
 class _ShardSampler(torch.utils.data.Sampler):
     """Indices rank, rank + world, ...: every frame evaluated exactly once over the ranks."""
 
-    def __init__(self, n: int, rank: int, world: int) -> None:
-        self.indices = list(range(rank, n, world))
+    def __init__(self, n: int, rank: int, world: int, max_frames: int | None = None) -> None:
+        index = list(range(n))
+        if max_frames is not None and max_frames < n:
+            index = sorted(set(np.linspace(0, n - 1, max_frames).round().astype(int).tolist()))
+        self.indices = index[rank::world]
 
     def __iter__(self) -> Any:
         return iter(self.indices)
@@ -538,7 +541,8 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
                              f"{len(train_set)} frames, fewer than one batch of "
                              f"{t['batch_size']}")
         val_loader = torch.utils.data.DataLoader(
-            val_set, batch_size=1, sampler=_ShardSampler(len(val_set), procs.rank, procs.world),
+            val_set, batch_size=1, sampler=_ShardSampler(len(val_set), procs.rank, procs.world,
+                                                cfg["eval"]["max_frames"]),
             num_workers=workers, worker_init_fn=seed_worker)
         total_iters = t["epochs"] * len(loader)
         scheduler = torch.optim.lr_scheduler.LambdaLR(
