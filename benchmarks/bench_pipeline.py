@@ -10,7 +10,11 @@ The model is the shipped one (``Segmenter.default()``) or ``--checkpoint``; with
 is an untrained, seeded BiFCNet of the default recipe's architecture (ResNet-18), which costs
 the same to run as a trained one.
 
+The real Kinect frames of ../shared/data/real, where present, are timed too (and with
+``--overlays DIR`` drawn there, as in docs/img/).
+
     .venv/bin/python benchmarks/bench_pipeline.py [--repeats 5] [--size 480 640] [--threads 1]
+        [--checkpoint C] [--overlays docs/img]
 """
 
 from __future__ import annotations
@@ -47,6 +51,67 @@ def load_model(checkpoint: str | None, seed: int) -> tuple[object, dict]:
             "untrained": "bifcnet resnet18, seeded", "why": f"no shipped model ({exc})"}
 
 
+# The real Kinect frames of ../shared/data/real (SOURCES.md there): folder, rgb, depth, metres
+# per unit (None: float metres), fx, fy, cx, cy.
+REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+REAL_FRAMES = [
+    ("nyu_sgacnet", "rgb.png", "depth.png", 0.001, 518.8579, 519.4696, 325.5824, 253.7362),
+    ("nyu_rcnn", "rgb.png", "depth_raw.png", 0.001, 518.8579, 519.4696, 285.5824, 208.7362),
+    ("kinect2_esanet", "rgb.png", "depth.png", 0.0001, 365.0, 365.0, 256.0, 212.0),
+    ("tum", "rgb.png", "depth.png", 0.0002, 525.0, 525.0, 319.5, 239.5),
+    ("nyu_sagate", "rgb_0.jpg", "depth_0.npy", None, 518.8579, 519.4696, 325.5824, 253.7362),
+]
+
+
+def real_frames(segmenter: object, repeats: int, overlays: Path | None) -> list[dict]:
+    """Time the pipeline on each real frame; with ``overlays``, write its picture there as
+    real_NAME.png, scaled down (from 3/4) until the PNG is under 145 kB."""
+    import statistics
+
+    import cv2
+    import numpy as np
+
+    import graspsel
+    from graspsel.io import atomic_write
+    from graspsel.overlay import draw_grasps
+    from graspsel.pipeline import Pipeline
+
+    rows = []
+    for name, rgb_name, depth_name, scale, *K in REAL_FRAMES:
+        folder = REAL / name
+        if not (folder / rgb_name).is_file():
+            continue
+        rgb = cv2.imread(str(folder / rgb_name), cv2.IMREAD_COLOR)[..., ::-1].copy()
+        path = folder / depth_name
+        depth = (np.load(path) if path.suffix == ".npy"
+                 else cv2.imread(str(path), cv2.IMREAD_UNCHANGED))
+        camera = graspsel.Camera(*K)
+        pipe = Pipeline(segmenter, camera=camera, depth_scale=scale or 0.001)
+        runs = [pipe.grasps(rgb, depth) for _ in range(repeats + 1)][1:]
+        r = runs[0]
+        row = {"frame": name, "size": list(depth.shape),
+               "segment_s": round(statistics.median(x.timings["segment"] for x in runs), 6),
+               "select_s": round(statistics.median(x.timings["select"] for x in runs), 6),
+               "grasps": len(r.grasps), "note": r.note,
+               "holes": round(float((pipe.depth_metres(depth, depth.shape) == 0).mean()), 4)}
+        if overlays is not None:
+            img = draw_grasps(r.mask, r.grasps, rgb, camera=camera,
+                              title=f"{name}: predicted mask")
+            f = 0.75
+            while True:
+                small = cv2.resize(img, (round(img.shape[1] * f), round(img.shape[0] * f)),
+                                   interpolation=cv2.INTER_AREA)
+                data = cv2.imencode(".png", small, [cv2.IMWRITE_PNG_COMPRESSION, 9])[1]
+                if len(data) <= 145_000:
+                    break
+                f *= 0.9
+            with atomic_write(overlays / f"real_{name}.png") as fh:
+                fh.write(data.tobytes())
+            row["overlay"] = str(overlays / f"real_{name}.png")
+        rows.append(row)
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
@@ -54,6 +119,8 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=2, help="synthetic scenes (seeds 0..N-1)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
     ap.add_argument("--checkpoint")
+    ap.add_argument("--overlays", type=Path, help="write the real frames' overlays here "
+                    "(real_NAME.png)")
     args = ap.parse_args()
 
     import numpy as np
@@ -89,8 +156,9 @@ def main() -> None:
             "select_share": round(timings["select"] / (seg + timings["select"]), 6),
             "select_share_on_labels": round(select_labels / (seg + select_labels), 6),
             "grasps_on_prediction": len(runs[0].grasps),
-            "grasps_on_labels": len(pipe.select(scene.label, depth_m)[0].grasps),
+            "grasps_on_labels": len(pipe.select(scene.label, depth_m).grasps),
         })
+    real = real_frames(segmenter, max(1, args.repeats // 2), args.overlays)
     seg = statistics.median(s["seconds"]["segment"] for s in per_scene)
     sel = statistics.median(s["seconds"]["select"] for s in per_scene)
     sel_l = statistics.median(s["select_on_labels_s"] for s in per_scene)
@@ -112,6 +180,7 @@ def main() -> None:
         "target": "selection under 1 % of segmentation + selection",
         "meets_target": worst < 0.01,
         "per_scene": per_scene,
+        "real_frames": real,
     }, indent=2))
 
 

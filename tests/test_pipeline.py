@@ -104,6 +104,24 @@ def test_real_segmenter_probabilities_and_mask_agree(tiny):
     np.testing.assert_array_equal(pipe.grasps(rgb, depth).mask, r.mask)
 
 
+def test_an_hha_model_gets_hha_computed_from_the_depth(scene):
+    from graspsel.checkpoint import default_normalization
+    from graspsel.data.hha import hha
+    from graspsel.models import create
+    from graspsel.segmenter import Segmenter
+
+    torch.manual_seed(0)
+    model = create("bifcnet", backbone="mobilenet_v3_large", decoder_channels=16,
+                   depth_channels=3)
+    seg = Segmenter(model, default_normalization(depth_channels=3), device="cpu")
+    rgb = np.full((*scene.mask.shape, 3), 100, np.uint8)
+    got = Pipeline(seg, camera=scene.camera).grasps(rgb, scene.depth)
+    want = seg.predict(rgb, hha(scene.depth * 0.001, scene.camera.matrix()))
+    np.testing.assert_array_equal(got.mask, want)
+    with pytest.raises(ValueError, match="^camera: an HHA model needs"):
+        Pipeline(seg).grasps(rgb, scene.depth)
+
+
 def test_a_checkpoint_path_is_loaded(tmp_path, tiny):
     from graspsel.checkpoint import default_normalization, save_checkpoint
 

@@ -73,7 +73,7 @@ def _why_not_two(selection: Selection, mask: np.ndarray, depth_m: np.ndarray,
     missing = [name for name, n in (("outer-edge", selection.n_outer),
                                     ("inner-edge", selection.n_inner)) if n == 0]
     if missing:
-        found = [int(v) for v in np.unique(mask)]
+        found = [int(v) for v in np.flatnonzero(np.bincount(mask.ravel()))]
         return (f"the mask has no {' and no '.join(missing)} pixels (labels {outer}/{inner}); "
                 f"label values found: {found}")
     sides = []
@@ -287,13 +287,14 @@ class Pipeline:
             ) from exc
         return hha(depth_m, self.camera.matrix())
 
-    def select(self, mask: np.ndarray, depth_m: np.ndarray) -> tuple[Selection, str]:
-        """The selection rule alone on a label mask and metric depth; returns the selection
-        and :class:`PipelineResult`'s note."""
-        selection = select_report(mask, depth_m, camera=self.camera,
-                                  T_base_camera=self.T_base_camera, **self.select_options)
-        return selection, _why_not_two(selection, mask, depth_m, self.outer_label,
-                                       self.inner_label)
+    def select(self, mask: np.ndarray, depth_m: np.ndarray) -> Selection:
+        """The selection rule alone, on a label mask and metric depth."""
+        return select_report(mask, depth_m, camera=self.camera,
+                             T_base_camera=self.T_base_camera, **self.select_options)
+
+    def why_not_two(self, selection: Selection, mask: np.ndarray, depth_m: np.ndarray) -> str:
+        """:class:`PipelineResult`'s note: why ``selection`` holds fewer than two grasps."""
+        return _why_not_two(selection, mask, depth_m, self.outer_label, self.inner_label)
 
     def grasps(
         self,
@@ -318,9 +319,10 @@ class Pipeline:
         t1 = time.perf_counter()
         mask, probs = self._segment(rgb, depth_m, hha, return_probabilities)
         t2 = time.perf_counter()
-        selection, note = self.select(mask, depth_m)
+        selection = self.select(mask, depth_m)
         t3 = time.perf_counter()
         timings = {"prepare": t1 - t0, "segment": t2 - t1, "select": t3 - t2, "total": t3 - t0}
+        note = self.why_not_two(selection, mask, depth_m)
         return PipelineResult(list(selection.grasps), selection, mask, probs, timings, note)
 
     def run(self, frames: Iterable[Any], return_probabilities: bool = False

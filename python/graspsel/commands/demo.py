@@ -124,8 +124,10 @@ def _segmenter(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
                 "instead (pass --checkpoint to use a model)")
         print(f"graspsel demo: {note}", file=sys.stderr)
         return _ExactLabels(), {"source": "exact labels", "exact_labels": True, "note": note}
-    path = getattr(seg, "path", None)
-    return seg, {"source": "shipped model", "checkpoint": None if path is None else str(path),
+    import graspsel.segmenter
+
+    where = getattr(graspsel.segmenter, "default_weights_path", None)
+    return seg, {"source": "shipped model", "checkpoint": None if where is None else str(where()),
                  "exact_labels": False, "note": ""}
 
 
