@@ -118,7 +118,7 @@ def test_an_hha_model_gets_hha_computed_from_the_depth(scene):
     got = Pipeline(seg, camera=scene.camera).grasps(rgb, scene.depth)
     want = seg.predict(rgb, hha(scene.depth * 0.001, scene.camera.matrix()))
     np.testing.assert_array_equal(got.mask, want)
-    with pytest.raises(ValueError, match="^camera: an HHA model needs"):
+    with pytest.raises(ValueError, match=r"^camera: an HHA model needs"):
         Pipeline(seg).grasps(rgb, scene.depth)
 
 
