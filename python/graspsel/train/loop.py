@@ -236,6 +236,53 @@ def amp_dtype(train: Mapping[str, Any], device: torch.device) -> torch.dtype | N
     return None
 
 
+def train_step(
+    model: nn.Module,
+    loss_fn: LossFn,
+    optimizer: torch.optim.Optimizer,
+    scheduler: Any,
+    rgb: Tensor,
+    depth: Tensor,
+    label: Tensor,
+    *,
+    scaler: Any,
+    amp: torch.dtype | None = None,
+    augmenter: Any = None,
+    teacher: Any = None,
+    grad_clip: float | None = None,
+) -> tuple[float, dict[str, float]]:
+    """One optimiser step on one batch (see :func:`train_one_epoch` for the arguments):
+    forward under autocast, loss, backward, SGD and schedule step; with an augmenter the
+    model step on augmented samples, then the teacher's EMA update and the augmenter's step.
+
+    Returns:
+        The loss and the augmenter's statistics (empty without one). A non-finite loss is
+        returned before any step is taken.
+    """
+    device = rgb.device
+    with _autocast(device, amp):
+        if augmenter is not None:
+            loss = augmenter.model_step(model, rgb, depth, label, loss_fn)
+        else:
+            loss = loss_fn(model(rgb, depth), label)
+    value = float(loss.detach())
+    if not math.isfinite(value):
+        return value, {}
+    optimizer.zero_grad(set_to_none=True)
+    scaler.scale(loss).backward()
+    if grad_clip is not None:
+        scaler.unscale_(optimizer)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+    scaler.step(optimizer)
+    scaler.update()
+    scheduler.step()
+    stats: dict[str, float] = {}
+    if augmenter is not None:
+        teacher.update(model)
+        stats = augmenter.augmenter_step(model, teacher, rgb, depth, label, loss_fn)
+    return value, stats
+
+
 def train_one_epoch(
     model: nn.Module,
     loss_fn: LossFn,
@@ -292,33 +339,20 @@ def train_one_epoch(
         rgb = batch["rgb"].to(device, non_blocking=True)
         depth = batch["depth"].to(device, non_blocking=True)
         label = batch["label"].to(device, non_blocking=True)
-        with _autocast(device, amp):
-            if augmenter is not None:
-                loss = augmenter.model_step(model, rgb, depth, label, loss_fn)
-            else:
-                loss = loss_fn(model(rgb, depth), label)
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"the loss is {loss.item()} at epoch {epoch + 1}, step "
+        loss, stats = train_step(model, loss_fn, optimizer, scheduler, rgb, depth, label,
+                                 scaler=scaler, amp=amp, augmenter=augmenter, teacher=teacher,
+                                 grad_clip=grad_clip)
+        if not math.isfinite(loss):
+            raise FloatingPointError(f"the loss is {loss} at epoch {epoch + 1}, step "
                                      f"{steps + 1}; lower train.lr or check the data")
-        optimizer.zero_grad(set_to_none=True)
-        scaler.scale(loss).backward()
-        if grad_clip is not None:
-            scaler.unscale_(optimizer)
-            torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
-        scaler.step(optimizer)
-        scaler.update()
-        scheduler.step()
-        if augmenter is not None:
-            teacher.update(model)
-            stats = augmenter.augmenter_step(model, teacher, rgb, depth, label, loss_fn)
-            for k, v in stats.items():
-                aug_sums[k] = aug_sums.get(k, 0.0) + float(v)
+        for k, v in stats.items():
+            aug_sums[k] = aug_sums.get(k, 0.0) + float(v)
         if on_first_batch is not None and steps == 0:
             on_first_batch(batch, augmenter)
         steps += 1
         n = rgb.shape[0] * world
         images += n
-        total_loss += float(loss.detach())
+        total_loss += loss
         if progress:
             rate = n / max(time.perf_counter() - t0, 1e-9)
             bar.set_postfix(loss=f"{total_loss / steps:.4f}", img_s=f"{rate:.2f}")
