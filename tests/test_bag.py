@@ -274,3 +274,21 @@ def test_cli_bag_errors_are_one_line_naming_the_flag(tmp_path, monkeypatch, caps
         assert cli.main(argv) == 2
         err = capsys.readouterr().err
         assert err.startswith(f"graspsel grasp: error: {message}") and err.count("\n") == 1, err
+
+
+def test_without_rosbags_the_command_names_the_extra(tmp_path, monkeypatch, capsys):
+    import sys
+
+    from graspsel import cli
+    from graspsel.commands import grasp as grasp_cmd
+
+    path = bag_path(tmp_path, "ros1")
+    write_bag(path, "ros1")
+    monkeypatch.setattr(grasp_cmd, "_segmenter", lambda args: CollarSegmenter())
+    for name in [m for m in sys.modules if m == "rosbags" or m.startswith("rosbags.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "rosbags", None)  # import rosbags -> ImportError
+    assert cli.main(["grasp", "--bag", str(path), "--rgb-topic", RGB_T, "--depth-topic",
+                     DEPTH_T, "--camera-info-topic", INFO_T]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pip install 'graspsel[ros]'" in err, err
