@@ -478,6 +478,15 @@ def test_global_rng_is_reproducible():
 # ------------------------------------------------------------------ bad input, grid
 
 
+def test_rgb_only_model_carries_depth_unchecked():
+    rgb, depth, label = batch(2)
+    aug = AdversarialAugmenter(depth_channels=0, generator=0)
+    out = aug(rgb, depth, label)
+    assert out[1].shape == depth.shape
+    rgb_a, depth_a, _ = aug(rgb, None, label)
+    assert depth_a is None and rgb_a.shape == rgb.shape
+
+
 def test_bad_input_is_named():
     with pytest.raises(ValueError, match="path_probs"):
         AdversarialAugmenter(path_probs=(0.5, 0.5, 0.5))

@@ -1,4 +1,4 @@
-"""Adversarial data augmentation (SPEC §5): differentiable colour and geometric ops, the
+"""Adversarial data augmentation (docs/method.md §5): differentiable colour and geometric ops, the
 augmenter networks, the alternating model / augmenter steps, and a PNG grid of samples."""
 
 from graspsel.augment import functional

@@ -1,7 +1,7 @@
-"""The adversarial augmenter of SPEC §5 (after TeachAugment): colour and geometric augmenter
-networks with their own optimiser, three augmentation paths, and the two alternating steps
-``model_step`` (the trainer minimises the loss over θ) and ``augmenter_step`` (the augmenter
-maximises it over φ, kept in check by an EMA teacher and a colour penalty)."""
+"""The adversarial augmenter of docs/method.md §5 (after TeachAugment): colour and geometric
+augmenter networks with their own optimiser, three augmentation paths, and the two alternating
+steps ``model_step`` (the trainer minimises the loss over θ) and ``augmenter_step`` (the
+augmenter maximises it over φ, kept in check by an EMA teacher and a colour penalty)."""
 
 from __future__ import annotations
 
@@ -170,6 +170,8 @@ class AdversarialAugmenter(nn.Module):
 
     Args:
         depth_channels: channels of the depth input (1 raw metres, 3 HHA); checked on input.
+            0 for an RGB-only model: a depth tensor passed anyway is not checked for its
+            channels and is transformed alongside (the model ignores it).
         path_probs: probabilities of the colour-only, geometric-only and both paths.
         lr: Adam learning rate of the augmenter.
         betas: Adam betas.
@@ -300,8 +302,10 @@ class AdversarialAugmenter(nn.Module):
         if depth is not None:
             if not isinstance(depth, Tensor) or not depth.is_floating_point():
                 raise TypeError("depth: expected a floating-point tensor (N, C_d, H, W)")
-            want = (n, self.config["depth_channels"], h, w)
-            if tuple(depth.shape) != want:
+            # depth_channels 0: the model takes no depth; whatever depth comes is only carried.
+            c = self.config["depth_channels"] or depth.shape[1]
+            want = (n, c, h, w)
+            if depth.ndim != 4 or tuple(depth.shape) != want:
                 raise ValueError(f"depth: expected shape {want}, got {tuple(depth.shape)}")
         if label is not None:
             if not isinstance(label, Tensor) or label.dtype != torch.int64:

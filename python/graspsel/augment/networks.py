@@ -91,7 +91,7 @@ class GeometricAugmenter(nn.Module):
     Args:
         noise_dim: length of the noise vector.
         hidden: width of the MLP.
-        strength: the SPEC's 0.5.
+        strength: docs/method.md §5's 0.5.
     """
 
     def __init__(self, *, noise_dim: int = 64, hidden: int = 128, strength: float = 0.5) -> None:
