@@ -1,7 +1,12 @@
 //! Times each stage of the selection on a 750x750 elliptic collar (a development aid).
-use _core::flatness::{flatness_grid, Flatness};
-use _core::mask::Collar;
-use _core::nearest::outward_offsets;
+//!
+//! `STRAYS=n` adds n stray label pixels (outer or inner, in small blobs) all over the image,
+//! as a trained network's segmentation has; `MASK=path` reads a raw 750x750 uint8 label image
+//! instead of drawing the ring; `N` is the number of repetitions (default 50).
+use graspsel::flatness::{flatness_grid, Flatness};
+use graspsel::mask::Collar;
+use graspsel::nearest::outward_offsets;
+use graspsel::Work;
 use ndarray::Array2;
 use std::time::Instant;
 
@@ -22,49 +27,75 @@ fn main() {
             3
         }
     };
-    // MASK=path reads a raw 750x750 uint8 label image instead of drawing the ring.
-    let mask = match raw {
+    let mut mask = match raw {
         Some(bytes) => Array2::from_shape_vec((h, w), bytes).expect("750x750 bytes"),
         None => Array2::from_shape_fn((h, w), ring),
     };
-    let n: usize = std::env::var("N")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(50);
-    let t = Instant::now();
-    let mut collar = None;
-    for _ in 0..n {
-        collar = Some(Collar::from_labels(mask.view(), 1, 2));
+    let env = |name: &str, default: usize| {
+        std::env::var(name)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
+    let mut state = 0x9e3779b97f4a7c15u64;
+    let mut next = move |n: usize| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state % n as u64) as usize
+    };
+    // Blobs of 1-4 x 1-4 pixels until `STRAYS` pixels are painted.
+    let mut strays = env("STRAYS", 0);
+    while strays > 0 {
+        let (r, c, bh, bw, label) = (
+            next(h - 4),
+            next(w - 4),
+            1 + next(4),
+            1 + next(4),
+            1 + next(2),
+        );
+        for rr in r..r + bh {
+            for cc in c..c + bw {
+                if strays > 0 {
+                    mask[[rr, cc]] = label as u8;
+                    strays -= 1;
+                }
+            }
+        }
     }
-    println!(
-        "collar   {:.3} ms",
-        t.elapsed().as_secs_f64() * 1e3 / n as f64
-    );
-    let collar = collar.unwrap();
-    let t = Instant::now();
-    let mut off = None;
-    for _ in 0..n {
-        off = outward_offsets(&collar);
+    let n = env("N", 50);
+    // The fastest of n runs: on a shared machine the mean mostly measures other processes.
+    fn fastest<T>(n: usize, mut f: impl FnMut() -> T) -> (f64, T) {
+        let mut best = f64::INFINITY;
+        let mut out = f();
+        for _ in 0..n {
+            let t = Instant::now();
+            out = f();
+            best = best.min(t.elapsed().as_secs_f64() * 1e3);
+        }
+        (best, out)
     }
-    println!(
-        "offsets  {:.3} ms",
-        t.elapsed().as_secs_f64() * 1e3 / n as f64
-    );
-    let t = Instant::now();
-    for _ in 0..n {
+    let (t, collar) = fastest(n, || Collar::from_labels(mask.view(), 1, 2).expect("mask"));
+    println!("collar   {t:.3} ms");
+    let (t, (off, work)) = fastest(n, || {
+        let mut work = Work::default();
+        (outward_offsets(&collar, &mut work), work)
+    });
+    println!("offsets  {t:.3} ms  {work:?}");
+    let (t, work) = fastest(n, || {
+        let mut work = Work::default();
         std::hint::black_box(flatness_grid(
             &collar,
             off.as_deref(),
             3,
             6,
             Flatness::Paper,
+            &mut work,
         ));
-    }
+        work
+    });
     println!(
-        "flatness {:.3} ms  (box {}x{}, outer {})",
-        t.elapsed().as_secs_f64() * 1e3 / n as f64,
-        collar.height,
-        collar.width,
-        collar.n_outer
+        "flatness {t:.3} ms  (outer {}, inner {}) {work:?}",
+        collar.n_outer, collar.n_inner
     );
 }

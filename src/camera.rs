@@ -13,6 +13,14 @@ pub struct Camera {
     pub cy: f64,
 }
 
+/// Focal lengths outside this range, in pixels, are refused: below 1 px a camera sees more
+/// than a half-space per pixel, above 1e6 px it is a telescope, and either end makes poses
+/// overflow or lose all precision (fx = 5e-324 turns every point into infinity).
+pub const FOCAL_RANGE: (f64, f64) = (1.0, 1e6);
+
+/// Principal points farther than this from the image origin, in pixels, are refused.
+pub const MAX_PRINCIPAL_POINT: f64 = 1e6;
+
 impl Camera {
     pub fn new(fx: f64, fy: f64, cx: f64, cy: f64) -> Result<Self> {
         for (name, v) in [("fx", fx), ("fy", fy), ("cx", cx), ("cy", cy)] {
@@ -20,11 +28,23 @@ impl Camera {
                 return Err(Error::invalid(name, format!("must be finite, got {v}")));
             }
         }
+        let (lo, hi) = FOCAL_RANGE;
         for (name, v) in [("fx", fx), ("fy", fy)] {
-            if v <= 0.0 {
+            if !(lo..=hi).contains(&v) {
                 return Err(Error::invalid(
                     name,
-                    format!("focal length must be > 0, got {v}"),
+                    format!("focal length must be between {lo} and {hi:e} pixels, got {v:e}"),
+                ));
+            }
+        }
+        for (name, v) in [("cx", cx), ("cy", cy)] {
+            if v.abs() > MAX_PRINCIPAL_POINT {
+                return Err(Error::invalid(
+                    name,
+                    format!(
+                        "principal point must be within {MAX_PRINCIPAL_POINT:e} pixels of the \
+                         image origin, got {v:e}"
+                    ),
                 ));
             }
         }
@@ -58,6 +78,15 @@ mod tests {
             Camera::new(1.0, 1.0, 0.0, f64::INFINITY).unwrap_err().arg(),
             "cy"
         );
+        // Subnormal, tiny and huge focal lengths, and far principal points.
+        assert_eq!(Camera::new(5e-324, 1.0, 0.0, 0.0).unwrap_err().arg(), "fx");
+        assert_eq!(Camera::new(500.0, 0.5, 0.0, 0.0).unwrap_err().arg(), "fy");
+        assert_eq!(Camera::new(2e6, 500.0, 0.0, 0.0).unwrap_err().arg(), "fx");
+        assert_eq!(
+            Camera::new(500.0, 500.0, -2e6, 0.0).unwrap_err().arg(),
+            "cx"
+        );
+        assert!(Camera::new(1.0, 1e6, -1e6, 1e6).is_ok());
     }
 
     #[test]

@@ -8,12 +8,15 @@ pub trait DepthSample: Copy + Send + Sync {
     fn metres(self, scale: f64) -> Option<f64>;
     /// Integer images are in sensor units (default millimetres), float images in metres.
     const DEFAULT_SCALE: f64;
+    /// Float images are in metres already, so a depth scale for them is a mistake.
+    const IS_FLOAT: bool;
 }
 
 macro_rules! integer_depth {
     ($($t:ty),*) => {$(
         impl DepthSample for $t {
             const DEFAULT_SCALE: f64 = 0.001;
+            const IS_FLOAT: bool = false;
             #[inline]
             fn metres(self, scale: f64) -> Option<f64> {
                 (self != 0).then(|| f64::from(self) * scale)
@@ -27,6 +30,7 @@ macro_rules! float_depth {
     ($($t:ty),*) => {$(
         impl DepthSample for $t {
             const DEFAULT_SCALE: f64 = 1.0;
+            const IS_FLOAT: bool = true;
             #[inline]
             fn metres(self, scale: f64) -> Option<f64> {
                 let z = f64::from(self) * scale;
@@ -68,4 +72,31 @@ pub fn neighbour_depth<D: DepthSample>(
     }
     let z = sum / f64::from(n);
     (n > 0 && z.is_finite()).then_some(z)
+}
+
+/// The valid depth nearest to (row, col) within Euclidean distance `radius` (the pixel itself
+/// included), in metres, with the pixel it came from. Ties go to the smallest
+/// (squared distance, row, column), the rule of the nearest inner pixel.
+pub fn nearest_valid_depth<D: DepthSample>(
+    depth: &ArrayView2<'_, D>,
+    row: usize,
+    col: usize,
+    radius: usize,
+    scale: f64,
+) -> Option<(f64, (usize, usize))> {
+    let (h, w) = depth.dim();
+    let r2 = (radius as u128).pow(2);
+    let mut best: Option<(u128, usize, usize, f64)> = None;
+    for r in row.saturating_sub(radius)..=row.saturating_add(radius).min(h.saturating_sub(1)) {
+        for c in col.saturating_sub(radius)..=col.saturating_add(radius).min(w.saturating_sub(1)) {
+            let d2 = (r.abs_diff(row) as u128).pow(2) + (c.abs_diff(col) as u128).pow(2);
+            if d2 > r2 || best.is_some_and(|b| (d2, r, c) >= (b.0, b.1, b.2)) {
+                continue;
+            }
+            if let Some(z) = depth[[r, c]].metres(scale) {
+                best = Some((d2, r, c, z));
+            }
+        }
+    }
+    best.map(|(_, r, c, z)| (z, (r, c)))
 }

@@ -1,15 +1,18 @@
-//! The neighbourhood flatness measure F of SPEC §2.3-2.4, evaluated on the collar's box.
+//! The neighbourhood flatness measure F of SPEC §2.3-2.4, evaluated at the collar's outer
+//! pixels.
 //!
 //! F only needs five window sums per pixel: the count of outer pixels M, Σc, Σs, Σa and Σa²
 //! with a = s·c, because (1/M) Σ (a − μ)² = Σa²/M − 2μ Σa/M + μ² for μ = mean(s)·mean(c).
 //! The sums are of fixed-point integers: integer sums have no rounding, so a window's sum is
-//! as exact as its terms (~1e-16 each) however large the box, and it does not matter how it
-//! is summed. Dense collars use summed-area tables (O(box) for any radius), sparse ones sum
-//! each window directly; both give the same bits.
+//! as exact as its terms (~1e-16 each) however large the window, and it does not matter how
+//! it is summed. They are sliding sums over the outer pixels only: column sums over the
+//! window's rows, updated as rows enter and leave, and a running sum of those along the row,
+//! so the cost follows the number of outer pixels, not the image.
 
 use crate::error::{Error, Result};
 use crate::mask::Collar;
 use crate::nearest::Offset;
+use crate::work::Work;
 
 /// Which flatness measure ranks the candidates. Lower is flatter for both.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -44,88 +47,98 @@ impl Flatness {
 /// The planes summed per window: count of outer pixels, Σc, Σs, Σa, Σa² (a = s·c).
 const PLANES: usize = 5;
 
-/// Summed-area tables of the five planes in fixed point over the box, `(h + 1) × (w + 1)`
-/// entries of five sums each (one cache line serves a corner of all five), zero first row and
-/// column. Entries wrap on overflow; a window's sum is still exact whenever the true sum fits
-/// in an `i64`, which [`fixed_point_shift`] guarantees.
-struct Tables {
-    w1: usize,
-    sum: Vec<[i64; PLANES]>,
-}
+type Sums = [i64; PLANES];
 
-impl Tables {
-    fn new(h: usize, w: usize, index: &[u32], values: &[[i64; PLANES]]) -> Self {
-        let w1 = w + 1;
-        let mut sum = vec![[0i64; PLANES]; (h + 1) * w1];
-        for r in 0..h {
-            let (above, below) = sum.split_at_mut((r + 1) * w1);
-            let above = &above[r * w1 + 1..];
-            let below = &mut below[1..w1];
-            let mut row = [0i64; PLANES];
-            for ((dst, up), &k) in below.iter_mut().zip(above).zip(&index[r * w..(r + 1) * w]) {
-                if k != NO_OUTER {
-                    for (s, v) in row.iter_mut().zip(&values[k as usize]) {
-                        *s = s.wrapping_add(*v);
-                    }
-                }
-                for p in 0..PLANES {
-                    dst[p] = up[p].wrapping_add(row[p]);
-                }
-            }
-        }
-        Tables { w1, sum }
-    }
-
-    /// The five sums over rows r0..=r1 and columns c0..=c1.
-    #[inline]
-    fn window(&self, (r0, r1): (usize, usize), (c0, c1): (usize, usize)) -> [i64; PLANES] {
-        let at = |r: usize, c: usize| &self.sum[r * self.w1 + c];
-        let (a, b, c, d) = (
-            at(r1 + 1, c1 + 1),
-            at(r0, c1 + 1),
-            at(r1 + 1, c0),
-            at(r0, c0),
-        );
-        std::array::from_fn(|k| {
-            a[k].wrapping_sub(b[k])
-                .wrapping_sub(c[k])
-                .wrapping_add(d[k])
-        })
+#[inline]
+fn add(sum: &mut Sums, v: &Sums) {
+    for (s, v) in sum.iter_mut().zip(v) {
+        *s = s.wrapping_add(*v);
     }
 }
 
-/// Marks a box pixel that is not an outer pixel in the index of [`flatness_grid`].
-const NO_OUTER: u32 = u32::MAX;
-
-/// The five sums over rows r0..=r1 and columns c0..=c1, term by term (wrapping, like the
-/// tables, so both agree to the bit).
-fn direct_window(
-    w: usize,
-    index: &[u32],
-    values: &[[i64; PLANES]],
-    (r0, r1): (usize, usize),
-    (c0, c1): (usize, usize),
-) -> [i64; PLANES] {
-    let mut sum = [0i64; PLANES];
-    for r in r0..=r1 {
-        for &k in &index[r * w + c0..=r * w + c1] {
-            if k != NO_OUTER {
-                for (s, v) in sum.iter_mut().zip(&values[k as usize]) {
-                    *s = s.wrapping_add(*v);
-                }
-            }
-        }
+#[inline]
+fn sub(sum: &mut Sums, v: &Sums) {
+    for (s, v) in sum.iter_mut().zip(v) {
+        *s = s.wrapping_sub(*v);
     }
-    sum
 }
 
 /// Fixed-point fraction bits: as many as keep the largest possible window sum (every term at
 /// magnitude 1) below 2^62, at most 56 (an f64 has 53 significant bits, so more gain nothing).
+/// `h` and `w` bound the window's rows and columns (the outer pixels' bounding box).
 fn fixed_point_shift(radius: usize, h: usize, w: usize) -> i32 {
     let side = 2u64.saturating_mul(radius as u64).saturating_add(1);
     let terms = side.min(h as u64).saturating_mul(side.min(w as u64)).max(1);
     let bits = 64 - terms.leading_zeros() as i32; // terms < 2^bits
     (62 - bits).min(56)
+}
+
+/// The five window sums of every outer pixel, in the order of `collar.outer`, for the window
+/// of half-width `radius`. Sums wrap on overflow; each is exact whenever the true sum fits in
+/// an `i64`, which [`fixed_point_shift`] guarantees.
+fn window_sums(collar: &Collar, values: &[Sums], radius: usize, work: &mut Work) -> Vec<Sums> {
+    let rows = collar.outer_rows();
+    let mut out = vec![[0i64; PLANES]; collar.n_outer];
+    let Some(c_min) = collar.outer.iter().map(|p| p.1 as usize).min() else {
+        return out;
+    };
+    let c_max = collar
+        .outer
+        .iter()
+        .map(|p| p.1 as usize)
+        .max()
+        .unwrap_or(c_min);
+    // Per column of the outer pixels' range, the sums over the window's rows.
+    let mut column = vec![[0i64; PLANES]; c_max - c_min + 1];
+    let (mut next_in, mut next_out) = (0usize, 0usize);
+    for (r, ks) in &rows {
+        // Rows r − radius ..= r + radius enter, rows above leave.
+        while next_in < rows.len() && rows[next_in].0 <= r.saturating_add(radius) {
+            for k in rows[next_in].1.clone() {
+                add(&mut column[collar.outer[k].1 as usize - c_min], &values[k]);
+            }
+            work.window_updates += rows[next_in].1.len() as u64;
+            next_in += 1;
+        }
+        while rows[next_out].0.saturating_add(radius) < *r {
+            for k in rows[next_out].1.clone() {
+                sub(&mut column[collar.outer[k].1 as usize - c_min], &values[k]);
+            }
+            work.window_updates += rows[next_out].1.len() as u64;
+            next_out += 1;
+        }
+        // Along the row: the sum over columns lo..=hi, moved from one pixel to the next.
+        let mut sum = [0i64; PLANES];
+        let mut span: Option<(usize, usize)> = None;
+        for k in ks.clone() {
+            let x = collar.outer[k].1 as usize - c_min;
+            let (lo, hi) = (
+                x.saturating_sub(radius),
+                x.saturating_add(radius).min(c_max - c_min),
+            );
+            match span {
+                Some((a, b)) if lo <= b + 1 => {
+                    for v in &column[a..lo] {
+                        sub(&mut sum, v);
+                    }
+                    for v in &column[b + 1..=hi] {
+                        add(&mut sum, v);
+                    }
+                    work.window_updates += ((lo - a) + (hi - b)) as u64;
+                }
+                _ => {
+                    sum = [0i64; PLANES];
+                    for v in &column[lo..=hi] {
+                        add(&mut sum, v);
+                    }
+                    work.window_updates += (hi - lo + 1) as u64;
+                }
+            }
+            span = Some((lo, hi));
+            out[k] = sum;
+        }
+    }
+    out
 }
 
 /// F of every outer pixel of the collar, in the order of `collar.outer`: `None` for pixels
@@ -140,46 +153,23 @@ pub fn flatness_grid(
     radius: usize,
     min_neighbours: usize,
     measure: Flatness,
+    work: &mut Work,
 ) -> Vec<Option<f64>> {
     let Some(offsets) = offsets else {
         return vec![None; collar.n_outer];
     };
-    let (h, w) = (collar.height, collar.width);
-    // Integer sums are exact, so summing each window term by term and taking differences of
-    // summed-area tables give identical results: pick whichever touches fewer pixels. Tables
-    // cost about five planes' worth of passes over the box, direct sums one add per outer
-    // neighbour of every outer pixel, which wins when the outer pixels are few or scattered
-    // over a large box (a segmentation with stray blobs).
-    let side = radius.saturating_mul(2).saturating_add(1);
-    let visits = collar
-        .n_outer
-        .saturating_mul(side.min(h).saturating_mul(side.min(w)));
-    flatness_with(
-        collar,
-        offsets,
-        radius,
-        min_neighbours,
-        measure,
-        visits > 2 * h * w,
-    )
-}
-
-/// [`flatness_grid`] with the summation chosen by the caller (`tables`), so that tests can
-/// check both give the same bits.
-fn flatness_with(
-    collar: &Collar,
-    offsets: &[Offset],
-    radius: usize,
-    min_neighbours: usize,
-    measure: Flatness,
-    tables: bool,
-) -> Vec<Option<f64>> {
-    let (h, w) = (collar.height, collar.width);
-    let shift = fixed_point_shift(radius, h, w);
+    // The outer pixels' bounding box bounds every window's rows and columns.
+    let (mut lo, mut hi) = ((u32::MAX, u32::MAX), (0u32, 0u32));
+    for &(r, c) in &collar.outer {
+        lo = (lo.0.min(r), lo.1.min(c));
+        hi = (hi.0.max(r), hi.1.max(c));
+    }
+    let extent = |a: u32, b: u32| b.saturating_sub(a) as usize + 1;
+    let shift = fixed_point_shift(radius, extent(lo.0, hi.0), extent(lo.1, hi.1));
     let scale = (2.0f64).powi(shift);
     // Truncation (one instruction, unlike round's libm call) errs by < 2^-shift per term.
     let fixed = |x: f64| (x * scale) as i64;
-    let values: Vec<[i64; PLANES]> = offsets
+    let values: Vec<Sums> = offsets
         .iter()
         .map(|o| {
             let (c, s) = o.unit();
@@ -187,34 +177,16 @@ fn flatness_with(
             [1, fixed(c), fixed(s), fixed(a), fixed(a * a)]
         })
         .collect();
-    // Box pixel -> position in `collar.outer`, for the window sums.
-    let mut index = vec![NO_OUTER; h * w];
-    // u32 halves the index's memory traffic against usize. 2^32 outer pixels would need
-    // 160 GiB for `values` alone, so no real input overflows it.
-    for (k, &i) in collar.outer.iter().enumerate() {
-        index[i] = k as u32;
-    }
-    let tables = tables.then(|| Tables::new(h, w, &index, &values));
-    (0..collar.n_outer)
-        .map(|k| {
-            let (r, c) = collar.outer_rc(k);
-            let rows = (
-                r.saturating_sub(radius),
-                r.saturating_add(radius).min(h - 1),
-            );
-            let cols = (
-                c.saturating_sub(radius),
-                c.saturating_add(radius).min(w - 1),
-            );
-            let [m, sc, ss, sa, sa2] = match &tables {
-                Some(t) => t.window(rows, cols),
-                None => direct_window(w, &index, &values, rows, cols),
-            };
+    window_sums(collar, &values, radius, work)
+        .into_iter()
+        .map(|[m, sc, ss, sa, sa2]| {
             if ((m - 1) as u64) < min_neighbours as u64 {
                 return None;
             }
-            let m = m as f64;
-            let mean = |t: i64| t as f64 / scale / m;
+            // One division per pixel instead of one per plane: the product's extra rounding
+            // is ~1e-16 relative, far below FLATNESS_RESOLUTION.
+            let inv = 1.0 / (scale * m as f64);
+            let mean = |t: i64| t as f64 * inv;
             let (mean_c, mean_s) = (mean(sc), mean(ss));
             let f = match measure {
                 Flatness::Circular => 1.0 - mean_c.hypot(mean_s),
@@ -234,8 +206,25 @@ mod tests {
     use super::*;
     use crate::nearest::outward_offsets;
 
+    /// Each window summed term by term over the outer pixels.
+    fn direct_sums(collar: &Collar, values: &[Sums], radius: usize) -> Vec<Sums> {
+        (0..collar.n_outer)
+            .map(|k| {
+                let (r, c) = collar.outer_rc(k);
+                let mut sum = [0i64; PLANES];
+                for (j, v) in values.iter().enumerate() {
+                    let (rr, cc) = collar.outer_rc(j);
+                    if r.abs_diff(rr) <= radius && c.abs_diff(cc) <= radius {
+                        add(&mut sum, v);
+                    }
+                }
+                sum
+            })
+            .collect()
+    }
+
     #[test]
-    fn tables_and_direct_sums_give_the_same_bits() {
+    fn sliding_sums_equal_direct_sums_to_the_bit() {
         let mut state = 0x2545f4914f6cdd1du64;
         for trial in 0..200 {
             let (h, w) = (3 + trial % 29, 3 + (trial * 5) % 31);
@@ -243,20 +232,25 @@ mod tests {
                 state ^= state << 13;
                 state ^= state >> 7;
                 state ^= state << 17;
-                [0u8, 1, 1, 2, 3][(state % 5) as usize]
+                [0u8, 1, 1, 2, 3, 0, 0][(state % 7) as usize]
             });
-            let collar = Collar::from_labels(m.view(), 1, 2);
-            let Some(off) = outward_offsets(&collar) else {
-                continue;
-            };
-            for (radius, measure) in [
-                (0, Flatness::Paper),
-                (3, Flatness::Circular),
-                (9, Flatness::Paper),
-            ] {
-                let a = flatness_with(&collar, &off, radius, 1, measure, true);
-                let b = flatness_with(&collar, &off, radius, 1, measure, false);
-                assert_eq!(a, b, "trial {trial}, r = {radius}");
+            let collar = Collar::from_labels(m.view(), 1, 2).unwrap();
+            let values: Vec<Sums> = (0..collar.n_outer)
+                .map(|k| {
+                    let k = k as i64;
+                    [1, k * 7919 - 3, -k, k * k, 1 << 40]
+                })
+                .collect();
+            for radius in [0, 1, 3, 9, 1000, usize::MAX] {
+                let mut work = Work::default();
+                let got = window_sums(&collar, &values, radius, &mut work);
+                let want = direct_sums(&collar, &values, radius);
+                assert_eq!(got, want, "trial {trial}, r = {radius}");
+            }
+            let mut work = Work::default();
+            if let Some(off) = outward_offsets(&collar, &mut work) {
+                let f = flatness_grid(&collar, Some(&off), 2, 1, Flatness::Paper, &mut work);
+                assert_eq!(f.len(), collar.n_outer);
             }
         }
     }

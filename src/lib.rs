@@ -11,6 +11,7 @@ pub mod mask;
 pub mod nearest;
 pub mod pose;
 pub mod select;
+pub mod work;
 
 #[cfg(feature = "python")]
 mod python;
@@ -20,3 +21,4 @@ pub use error::{Error, Result};
 pub use flatness::Flatness;
 pub use pose::{GraspPose, RigidTransform};
 pub use select::{select, PixelGrasp, SelectParams, Selection, Side, SideStats};
+pub use work::Work;

@@ -1,29 +1,31 @@
-//! The collar as the core sees it: outer/inner classes cropped to their bounding box.
+//! The collar as the core sees it: sparse lists of its outer and inner pixels.
 
 use ndarray::ArrayView2;
 
-/// Class codes of [`Collar::class`].
-pub const OTHER: u8 = 0;
-pub const OUTER: u8 = 1;
-pub const INNER: u8 = 2;
+use crate::error::{Error, Result};
 
-/// The outer and inner edge pixels of a label mask, cropped to the bounding box of both.
+/// Largest number of rows or columns of a mask: squared distances on it then stay below
+/// 2^61, comfortably inside an `i64`, and offsets fit in an `i32`.
+pub const MAX_SIDE: usize = 1 << 30;
+
+/// The outer and inner edge pixels of a label mask, as lists.
 ///
-/// Every later step works inside this box only: the nearest inner pixel of an outer pixel and
-/// the flatness window of a candidate never need pixels outside it.
+/// One pass over the image finds them; every later step works on these lists only, so its
+/// cost follows the number of collar pixels, not the image's area or the collar's bounding
+/// box (a segmentation with stray blobs has a box as large as the image).
 #[derive(Debug, Clone)]
 pub struct Collar {
-    /// Row and column of the box's top-left pixel in the image.
-    pub row0: usize,
-    pub col0: usize,
-    pub height: usize,
-    pub width: usize,
-    /// Row-major over the box: [`OUTER`], [`INNER`] or [`OTHER`].
-    pub class: Vec<u8>,
-    /// Box indices of the outer pixels in row-major order. Per-pixel results of the later
-    /// steps are lists aligned with this one, so no step allocates per box pixel what only
-    /// outer pixels need (a segmentation with stray blobs has a box as large as the image).
-    pub outer: Vec<usize>,
+    /// (rows, columns) of the image.
+    pub shape: (usize, usize),
+    /// (row, column) of every outer pixel, in row-major order. Per-pixel results of the later
+    /// steps are lists aligned with this one.
+    pub outer: Vec<(u32, u32)>,
+    /// The columns that hold inner pixels, increasing.
+    pub inner_cols: Vec<u32>,
+    /// Column `inner_cols[j]` holds inner pixels at rows
+    /// `inner_rows[inner_start[j]..inner_start[j + 1]]`, increasing.
+    pub inner_start: Vec<u32>,
+    pub inner_rows: Vec<u32>,
     pub n_outer: usize,
     pub n_inner: usize,
     /// Mean (u, v) of outer and inner pixels in image coordinates; `None` when both are empty.
@@ -31,16 +33,35 @@ pub struct Collar {
 }
 
 impl Collar {
-    /// Crops `mask` to its collar. Pixels equal to `outer` are outer edge, equal to `inner`
-    /// inner edge; a label equal to both counts as outer.
-    pub fn from_labels<T: Copy + PartialEq>(mask: ArrayView2<'_, T>, outer: T, inner: T) -> Self {
+    /// The collar of `mask`. Pixels equal to `outer` are outer edge, equal to `inner` inner
+    /// edge; a label equal to both counts as outer.
+    pub fn from_labels<T: Copy + PartialEq>(
+        mask: ArrayView2<'_, T>,
+        outer: T,
+        inner: T,
+    ) -> Result<Self> {
+        let (h, w) = mask.dim();
+        if h >= MAX_SIDE || w >= MAX_SIDE {
+            return Err(Error::invalid(
+                "mask",
+                format!("at most {} rows and columns, got ({h}, {w})", MAX_SIDE - 1),
+            ));
+        }
         let is_collar = |v: &T| *v == outer || *v == inner;
-        // Pass 1, the only one over the whole image: the box. A row is first tested with a
-        // branch-free count (vectorised for contiguous rows), and only rows that hold collar
-        // pixels are searched for their first and last one.
-        let (mut r_lo, mut r_hi, mut c_lo, mut c_hi) = (usize::MAX, 0usize, usize::MAX, 0usize);
+        let mut outer_px = Vec::new();
+        // Inner pixels in row-major order first; regrouped by column below.
+        let mut inner_px: Vec<(u32, u32)> = Vec::new();
+        let mut take = |r: usize, c: usize, v: T| {
+            if v == outer {
+                outer_px.push((r as u32, c as u32));
+            } else if v == inner {
+                inner_px.push((r as u32, c as u32));
+            }
+        };
+        // The only pass over the whole image. A contiguous row is first tested with a
+        // branch-free count (vectorised), and only rows that hold collar pixels are walked.
         for (r, row) in mask.rows().into_iter().enumerate() {
-            let (first, last) = match row.as_slice() {
+            match row.as_slice() {
                 Some(slice) => {
                     let hits = slice
                         .iter()
@@ -48,82 +69,82 @@ impl Collar {
                     if hits == 0 {
                         continue;
                     }
-                    (
-                        slice.iter().position(is_collar),
-                        slice.iter().rposition(is_collar),
-                    )
+                    let first = slice.iter().position(is_collar).unwrap_or(0);
+                    let last = slice.iter().rposition(is_collar).unwrap_or(0);
+                    for (c, &v) in slice.iter().enumerate().take(last + 1).skip(first) {
+                        take(r, c, v);
+                    }
                 }
-                None => (row.iter().position(is_collar), {
-                    let n = row.len();
-                    row.iter().rev().position(is_collar).map(|k| n - 1 - k)
-                }),
-            };
-            if let (Some(first), Some(last)) = (first, last) {
-                r_lo = r_lo.min(r);
-                r_hi = r;
-                c_lo = c_lo.min(first);
-                c_hi = c_hi.max(last);
+                None => {
+                    for (c, &v) in row.iter().enumerate() {
+                        take(r, c, v);
+                    }
+                }
             }
         }
-        if r_lo == usize::MAX {
-            return Collar {
-                row0: 0,
-                col0: 0,
-                height: 0,
-                width: 0,
-                class: Vec::new(),
-                outer: Vec::new(),
-                n_outer: 0,
-                n_inner: 0,
-                centre: None,
-            };
-        }
-        // Pass 2, over the box: classes, counts and the centre. u64 sums are exact for any
-        // image that fits in memory, so the centre is exact too.
-        let height = r_hi - r_lo + 1;
-        let width = c_hi - c_lo + 1;
-        let mut class = vec![OTHER; height * width];
-        let mut outer_list = Vec::new();
-        let mut n_inner = 0usize;
+        // u64 sums are exact for any image that fits in memory, so the centre is exact too.
         let (mut sum_u, mut sum_v) = (0u64, 0u64);
-        for r in 0..height {
-            let row = mask.row(r_lo + r);
-            let dst = &mut class[r * width..(r + 1) * width];
-            for (c, slot) in dst.iter_mut().enumerate() {
-                let value = row[c_lo + c];
-                let k = if value == outer {
-                    outer_list.push(r * width + c);
-                    OUTER
-                } else if value == inner {
-                    n_inner += 1;
-                    INNER
-                } else {
-                    continue;
-                };
-                *slot = k;
-                sum_u += (c_lo + c) as u64;
-                sum_v += (r_lo + r) as u64;
+        for &(r, c) in outer_px.iter().chain(&inner_px) {
+            sum_u += u64::from(c);
+            sum_v += u64::from(r);
+        }
+        let (n_outer, n_inner) = (outer_px.len(), inner_px.len());
+        let n = (n_outer + n_inner) as f64;
+        let centre = (n_outer + n_inner > 0).then(|| (sum_u as f64 / n, sum_v as f64 / n));
+        // Counting sort by column keeps each column's rows increasing.
+        let mut count = vec![0u32; w + 1];
+        for &(_, c) in &inner_px {
+            count[c as usize + 1] += 1;
+        }
+        let mut inner_cols = Vec::new();
+        let mut inner_start = Vec::new();
+        let mut offset = 0u32;
+        let mut slot = vec![0u32; w];
+        for c in 0..w {
+            let k = count[c + 1];
+            if k > 0 {
+                inner_cols.push(c as u32);
+                inner_start.push(offset);
+                slot[c] = offset;
+                offset += k;
             }
         }
-        let n_outer = outer_list.len();
-        let n = (n_outer + n_inner) as f64;
-        Collar {
-            row0: r_lo,
-            col0: c_lo,
-            height,
-            width,
-            class,
-            outer: outer_list,
+        inner_start.push(offset);
+        let mut inner_rows = vec![0u32; n_inner];
+        for &(r, c) in &inner_px {
+            let s = &mut slot[c as usize];
+            inner_rows[*s as usize] = r;
+            *s += 1;
+        }
+        Ok(Collar {
+            shape: (h, w),
+            outer: outer_px,
+            inner_cols,
+            inner_start,
+            inner_rows,
             n_outer,
             n_inner,
-            centre: Some((sum_u as f64 / n, sum_v as f64 / n)),
-        }
+            centre,
+        })
     }
 
-    /// (row, column) in the box of the k-th outer pixel.
+    /// (row, column) in the image of the k-th outer pixel.
     #[inline]
     pub fn outer_rc(&self, k: usize) -> (usize, usize) {
-        let i = self.outer[k];
-        (i / self.width, i % self.width)
+        let (r, c) = self.outer[k];
+        (r as usize, c as usize)
+    }
+
+    /// Runs of outer pixels that share a row: (row, range of indices into `outer`), by row.
+    pub fn outer_rows(&self) -> Vec<(usize, std::ops::Range<usize>)> {
+        let mut runs = Vec::new();
+        let mut begin = 0;
+        for k in 1..=self.n_outer {
+            if k == self.n_outer || self.outer[k].0 != self.outer[begin].0 {
+                runs.push((self.outer[begin].0 as usize, begin..k));
+                begin = k;
+            }
+        }
+        runs
     }
 }

@@ -1,17 +1,26 @@
 //! Exact nearest inner-edge pixel for every outer-edge pixel (SPEC §2.2).
 //!
-//! A separable exact Euclidean distance transform (Meijster, Roerdink and Hesselink 2000) that
-//! carries the spec's whole tie-break: each column's candidate is its nearest inner pixel above
-//! or below (the upper one on a tie), and the lower envelope of the parabolas
-//! (x − i)² + g(i)² is taken in the lexicographic order (squared distance, row, column), so the
-//! envelope's winner at every pixel is exactly the smallest such triple. Two parabolas tie only
-//! at their one intersection, and only where it falls on an integer; there the row decides.
-//! Only the box columns that hold an inner pixel take part. The cost is O(box height × such
-//! columns) whatever the mask, with no search around a pixel.
+//! Per row of outer pixels, the lower envelope of the parabolas (x − c)² + g(c)² over the
+//! columns c that hold inner pixels, where g(c) is the vertical distance from the row to the
+//! column's nearest inner pixel (the upper one on a tie), as in the separable exact Euclidean
+//! distance transform of Meijster, Roerdink and Hesselink (2000). The envelope is taken in the
+//! lexicographic order (squared distance, row, column), so its winner at every pixel is
+//! exactly the smallest such triple: two parabolas tie only at their one intersection, and
+//! only where it falls on an integer; there the row decides.
+//!
+//! Unlike the dense transform, nothing here is sized by the image or the collar's box. Each
+//! outer pixel gets a *reach* ρ, and the envelope of a group of outer pixels in a row takes
+//! only the columns within ρ of one of them whose g is at most ρ. Any inner pixel left out is
+//! then farther than ρ, so an answer at distance ≤ ρ is exact, ties included. The first reach
+//! is [`FIRST_REACH`], which settles the pixels of a collar band; a pixel still unsettled
+//! gets as its reach the distance to the inner pixel the first try found, or, when it found
+//! none (a stray blob far from everything), the distance to an inner pixel that a coarse
+//! grid of 16x16 cells keeps near its cell. The second try is exact for every pixel. Column look-ups
+//! walk a cursor down each column as the rows increase, so they cost O(1) amortised, and the
+//! cost follows the number of outer pixels and the reach, not the image.
 
-use rayon::prelude::*;
-
-use crate::mask::{Collar, INNER};
+use crate::mask::Collar;
+use crate::work::Work;
 
 /// Outward offset `(du, dv) = p − q(p)` from the nearest inner pixel q to an outer pixel p.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -31,220 +40,376 @@ impl Offset {
     }
 }
 
-/// Below this many outer pixels the work is too small to pay for rayon's fork-join.
-const PARALLEL_MIN_OUTER: usize = 8192;
+/// The reach of the first try, in pixels: about the width of a collar's outer band at the
+/// resolutions the method is used at, so most outer pixels settle in one try.
+pub const FIRST_REACH: i64 = 16;
 
-/// For the box columns that hold an inner pixel (`cols`, increasing), per box row: the
-/// vertical distance g to the nearest inner pixel of that column and that pixel's row, in
-/// row-major `h × cols.len()` arrays. Columns without any inner pixel can never be nearest,
-/// so they are left out: a segmentation with stray blobs has a wide box but few such columns.
-struct Columns {
-    cols: Vec<usize>,
-    g: Vec<i32>,
-    row: Vec<i32>,
+/// Side of a coarse-grid cell, in pixels.
+const CELL: usize = 16;
+
+/// The inner pixels by column, with one cursor per column that only moves down.
+struct Columns<'a> {
+    cols: &'a [u32],
+    start: &'a [u32],
+    rows: &'a [u32],
+    cursor: Vec<u32>,
 }
 
-impl Columns {
-    fn new(collar: &Collar) -> Self {
-        let (h, w) = (collar.height, collar.width);
-        let mut has_inner = vec![false; w];
-        for class in collar.class.chunks_exact(w) {
-            for (f, &k) in has_inner.iter_mut().zip(class) {
-                *f |= k == INNER;
-            }
+impl<'a> Columns<'a> {
+    fn new(collar: &'a Collar) -> Self {
+        let n = collar.inner_cols.len();
+        Columns {
+            cols: &collar.inner_cols,
+            start: &collar.inner_start,
+            rows: &collar.inner_rows,
+            cursor: collar.inner_start[..n].to_vec(),
         }
-        let cols: Vec<usize> = (0..w).filter(|&c| has_inner[c]).collect();
-        let n = cols.len();
-        // Larger than any real distance on the box; its square fits easily in an i64.
-        let inf = (h + w) as i32;
-        // Distance to the nearest inner pixel at or above, then at or below, row by row.
-        let mut up = vec![inf; h * n];
-        let mut prev = vec![inf; n];
-        for r in 0..h {
-            let class = &collar.class[r * w..(r + 1) * w];
-            for ((u, p), &c) in up[r * n..(r + 1) * n].iter_mut().zip(&mut prev).zip(&cols) {
-                *u = if class[c] == INNER {
-                    0
-                } else {
-                    (*p + 1).min(inf)
-                };
-                *p = *u;
-            }
-        }
-        let mut g = vec![inf; h * n];
-        let mut row = vec![i32::MAX; h * n];
-        let mut down = vec![inf; n];
-        for r in (0..h).rev() {
-            let class = &collar.class[r * w..(r + 1) * w];
-            let span = r * n..(r + 1) * n;
-            let ups = &up[span.clone()];
-            let (gs, rows) = (&mut g[span.clone()], &mut row[span]);
-            let ri = r as i32;
-            for (j, &c) in cols.iter().enumerate() {
-                let d = if class[c] == INNER {
-                    0
-                } else {
-                    (down[j] + 1).min(inf)
-                };
-                down[j] = d;
-                let u = ups[j];
-                // The upper one wins a tie: it has the smaller row. Every listed column has
-                // an inner pixel, so at least one of the two is finite.
-                if u <= d {
-                    gs[j] = u;
-                    rows[j] = ri - u;
-                } else {
-                    gs[j] = d;
-                    rows[j] = ri + d;
-                }
-            }
-        }
-        Columns { cols, g, row }
     }
-}
 
-/// The lower envelope over x in `0..width` of the parabolas (x − cols[j])² + g[j]², in the
-/// (d², row, column) order: segment k covers `t[k]..t[k + 1]` and is won by parabola `s[k]`
-/// (an index into `cols`).
-fn envelope(
-    cols: &[usize],
-    g: &[i32],
-    frow: &[i32],
-    width: usize,
-    s: &mut Vec<usize>,
-    t: &mut Vec<i64>,
-) {
-    let pos = |j: usize| cols[j] as i64;
-    let key = |x: i64, j: usize| {
-        let gj = i64::from(g[j]);
-        ((x - pos(j)) * (x - pos(j)) + gj * gj, frow[j], pos(j))
-    };
-    // First x at which parabola b (right of a) beats parabola a.
-    let start = |a: usize, b: usize| {
-        let (i, u) = (pos(a), pos(b));
-        let (gi, gu) = (i64::from(g[a]), i64::from(g[b]));
-        let (n, d) = (u * u - i * i + gu * gu - gi * gi, 2 * (u - i));
-        // floor(n / d) through f64: n and d are exact (< 2^53) and a non-integer quotient is
-        // at least 1/d from the next integer, far more than the division's rounding; an f64
-        // division is several times cheaper than a 64-bit idiv.
-        let mut q = (n as f64 / d as f64) as i64;
-        if q * d > n {
-            q -= 1;
+    /// The vertical distance g from row `r` to the nearest inner pixel of column `j`, and
+    /// that pixel's row (the upper one on a tie). `r` must not decrease between calls.
+    #[inline]
+    fn at(&mut self, j: usize, r: u32) -> (i64, i64) {
+        let (lo, hi) = (self.start[j] as usize, self.start[j + 1] as usize);
+        let mut p = self.cursor[j] as usize;
+        while p < hi && self.rows[p] < r {
+            p += 1;
         }
-        // At an integer intersection the values tie; b takes it only with the smaller row
-        // (equal rows leave it to a, the smaller column).
-        if q * d == n && frow[b] < frow[a] {
-            q
+        self.cursor[j] = p as u32;
+        let r = i64::from(r);
+        // Every column holds an inner pixel, so at least one of the two is finite.
+        let below = if p < hi {
+            i64::from(self.rows[p]) - r
         } else {
-            q + 1
-        }
-    };
-    let w = width as i64;
-    s.clear();
-    t.clear();
-    s.push(0);
-    t.push(0);
-    for b in 1..cols.len() {
-        loop {
-            let q = s.len() - 1;
-            if key(t[q], b) < key(t[q], s[q]) {
-                if q == 0 {
-                    s[0] = b;
-                    break;
-                }
-                s.pop();
-                t.pop();
-                continue;
-            }
-            let x = start(s[q], b);
-            if x < w {
-                s.push(b);
-                t.push(x);
-            }
-            break;
+            i64::MAX
+        };
+        let above = if p > lo {
+            r - i64::from(self.rows[p - 1])
+        } else {
+            i64::MAX
+        };
+        if above <= below {
+            (above, r - above)
+        } else {
+            (below, r + below)
         }
     }
 }
 
-/// Offsets of the outer pixels `ks` (indices into `collar.outer`, all in box row `r`, in
-/// increasing column order) to their nearest inner pixels.
-fn nearest_in_row(
-    collar: &Collar,
-    cols: &Columns,
+/// Per CELL x CELL cell of the image, an inner pixel near it: the cell's own when it has one,
+/// otherwise one carried over from nearby cells by two chamfer passes. Any inner pixel bounds
+/// the nearest one's distance from above; a near one bounds it tightly.
+struct Grid {
+    gw: usize,
+    near: Vec<Option<(u32, u32)>>,
+}
+
+impl Grid {
+    fn new(collar: &Collar, work: &mut Work) -> Self {
+        let (h, w) = collar.shape;
+        let (gh, gw) = (h.div_ceil(CELL), w.div_ceil(CELL));
+        let mut near = vec![None; gh * gw];
+        for (j, &c) in collar.inner_cols.iter().enumerate() {
+            let span = collar.inner_start[j] as usize..collar.inner_start[j + 1] as usize;
+            for &r in &collar.inner_rows[span] {
+                near[(r as usize / CELL) * gw + c as usize / CELL].get_or_insert((r, c));
+            }
+        }
+        let centre = |i: usize| {
+            (
+                (i / gw * CELL + CELL / 2) as i64,
+                (i % gw * CELL + CELL / 2) as i64,
+            )
+        };
+        let d2 = |i: usize, q: Option<(u32, u32)>| {
+            q.map_or(i64::MAX, |(qr, qc)| {
+                let (r, c) = centre(i);
+                (r - i64::from(qr)).pow(2) + (c - i64::from(qc)).pow(2)
+            })
+        };
+        let relax = |near: &mut Vec<Option<(u32, u32)>>, i: usize, from: [Option<usize>; 4]| {
+            for f in from.into_iter().flatten() {
+                if d2(i, near[f]) < d2(i, near[i]) {
+                    near[i] = near[f];
+                }
+            }
+        };
+        for gr in 0..gh {
+            for gc in 0..gw {
+                let up = gr.checked_sub(1);
+                let at = |r: Option<usize>, c: Option<usize>| match (r, c) {
+                    (Some(r), Some(c)) if c < gw => Some(r * gw + c),
+                    _ => None,
+                };
+                let from = [
+                    at(Some(gr), gc.checked_sub(1)),
+                    at(up, gc.checked_sub(1)),
+                    at(up, Some(gc)),
+                    at(up, Some(gc + 1)),
+                ];
+                relax(&mut near, gr * gw + gc, from);
+            }
+        }
+        for gr in (0..gh).rev() {
+            for gc in (0..gw).rev() {
+                let down = (gr + 1 < gh).then_some(gr + 1);
+                let at = |r: Option<usize>, c: Option<usize>| match (r, c) {
+                    (Some(r), Some(c)) if c < gw => Some(r * gw + c),
+                    _ => None,
+                };
+                let from = [
+                    at(Some(gr), Some(gc + 1)),
+                    at(down, Some(gc + 1)),
+                    at(down, Some(gc)),
+                    at(down, gc.checked_sub(1)),
+                ];
+                relax(&mut near, gr * gw + gc, from);
+            }
+        }
+        work.grid_cells += 2 * (gh * gw) as u64;
+        Grid { gw, near }
+    }
+
+    /// The squared distance from (r, x) to the inner pixel kept for its cell: an upper bound
+    /// on the distance to the nearest inner pixel.
+    fn bound(&self, r: usize, x: usize) -> i64 {
+        let (qr, qc) = self.near[(r / CELL) * self.gw + x / CELL]
+            .expect("every cell gets an inner pixel when the collar has one");
+        (r as i64 - i64::from(qr)).pow(2) + (x as i64 - i64::from(qc)).pow(2)
+    }
+}
+
+/// The candidate parabolas of one envelope: column, g and the row of the column's pixel.
+#[derive(Default)]
+struct Scratch {
+    pos: Vec<i64>,
+    g: Vec<i64>,
+    row: Vec<i64>,
+    s: Vec<usize>,
+    t: Vec<i64>,
+}
+
+impl Scratch {
+    /// The lower envelope over x in `x0..x_end` of the parabolas (x − pos[j])² + g[j]², in
+    /// the (d², row, column) order: segment k covers `t[k]..t[k + 1]` and is won by parabola
+    /// `s[k]`.
+    fn envelope(&mut self, x0: i64, x_end: i64) {
+        let (pos, g, frow) = (&self.pos, &self.g, &self.row);
+        let key = |x: i64, j: usize| ((x - pos[j]) * (x - pos[j]) + g[j] * g[j], frow[j], pos[j]);
+        // First x at which parabola b (right of a) beats parabola a.
+        let start = |a: usize, b: usize| {
+            let (i, u) = (pos[a], pos[b]);
+            let (n, d) = (u * u - i * i + g[b] * g[b] - g[a] * g[a], 2 * (u - i));
+            // floor(n / d). Below 2^52, through f64: n and d are exact and a non-integer
+            // quotient is at least 1/d from the next integer, far more than the division's
+            // rounding, and an f64 division is several times cheaper than a 64-bit idiv.
+            let mut q = if n.unsigned_abs() < (1 << 52) {
+                (n as f64 / d as f64) as i64
+            } else {
+                n.div_euclid(d)
+            };
+            if q * d > n {
+                q -= 1;
+            }
+            // At an integer intersection the values tie; b takes it only with the smaller row
+            // (equal rows leave it to a, the smaller column).
+            if q * d == n && frow[b] < frow[a] {
+                q
+            } else {
+                q + 1
+            }
+        };
+        let (s, t) = (&mut self.s, &mut self.t);
+        s.clear();
+        t.clear();
+        s.push(0);
+        t.push(x0);
+        for b in 1..pos.len() {
+            loop {
+                let q = s.len() - 1;
+                if key(t[q], b) < key(t[q], s[q]) {
+                    if q == 0 {
+                        s[0] = b;
+                        break;
+                    }
+                    s.pop();
+                    t.pop();
+                    continue;
+                }
+                let x = start(s[q], b);
+                if x < x_end {
+                    s.push(b);
+                    t.push(x);
+                }
+                break;
+            }
+        }
+    }
+}
+
+/// A pending outer pixel: index into `collar.outer`, column, and squared reach.
+type Query = (usize, i64, i64);
+
+fn isqrt(v: i64) -> i64 {
+    let mut s = (v as f64).sqrt() as i64;
+    while s * s > v {
+        s -= 1;
+    }
+    while (s + 1) * (s + 1) <= v {
+        s += 1;
+    }
+    s
+}
+
+/// Settles the queries of row `r` (increasing columns) whose nearest inner pixel lies within
+/// their reach, writing their offsets to `out`; the others go to `unsettled` with the squared
+/// distance of the best inner pixel found (`i64::MAX` for none).
+#[allow(clippy::too_many_arguments)]
+fn settle_row(
+    columns: &mut Columns<'_>,
     r: usize,
-    ks: std::ops::Range<usize>,
-) -> Vec<Offset> {
-    let (w, n) = (collar.width, cols.cols.len());
-    let g = &cols.g[r * n..(r + 1) * n];
-    let frow = &cols.row[r * n..(r + 1) * n];
-    let (mut s, mut t) = (Vec::new(), Vec::new());
-    envelope(&cols.cols, g, frow, w, &mut s, &mut t);
-    let mut seg = 0;
-    ks.map(|k| {
-        let x = (collar.outer[k] - r * w) as i64;
-        while seg + 1 < t.len() && t[seg + 1] <= x {
-            seg += 1;
+    queries: &[Query],
+    out: &mut [Offset],
+    unsettled: &mut Vec<Query>,
+    scratch: &mut Scratch,
+    work: &mut Work,
+) {
+    let mut i = 0;
+    while i < queries.len() {
+        // A group: queries whose windows [x − ρ, x + ρ] overlap or touch, so that the columns
+        // of their union are one range.
+        let reach = isqrt(queries[i].2);
+        let (mut left, mut right, mut top) = (queries[i].1 - reach, queries[i].1 + reach, reach);
+        let mut end = i + 1;
+        while end < queries.len() {
+            let (_, x, r2) = queries[end];
+            let reach = isqrt(r2);
+            if x - reach > right + 1 {
+                break;
+            }
+            left = left.min(x - reach);
+            right = right.max(x + reach);
+            top = top.max(reach);
+            end += 1;
         }
-        let j = s[seg];
-        Offset {
-            du: (x - cols.cols[j] as i64) as i32,
-            dv: (r as i64 - i64::from(frow[j])) as i32,
+        let group = &queries[i..end];
+        i = end;
+        scratch.pos.clear();
+        scratch.g.clear();
+        scratch.row.clear();
+        let first = columns.cols.partition_point(|&c| i64::from(c) < left);
+        for j in first..columns.cols.len() {
+            let c = i64::from(columns.cols[j]);
+            if c > right {
+                break;
+            }
+            work.column_lookups += 1;
+            let (g, row) = columns.at(j, r as u32);
+            // A column whose pixel is farther than every reach of the group cannot win.
+            if g <= top {
+                scratch.pos.push(c);
+                scratch.g.push(g);
+                scratch.row.push(row);
+            }
         }
-    })
-    .collect()
+        if scratch.pos.is_empty() {
+            unsettled.extend(group.iter().map(|&(k, x, _)| (k, x, i64::MAX)));
+            continue;
+        }
+        work.envelope_sites += scratch.pos.len() as u64;
+        let (x0, x_end) = (group[0].1, group[group.len() - 1].1 + 1);
+        scratch.envelope(x0, x_end);
+        let mut seg = 0;
+        for &(k, x, r2) in group {
+            while seg + 1 < scratch.t.len() && scratch.t[seg + 1] <= x {
+                seg += 1;
+            }
+            let j = scratch.s[seg];
+            let (dc, dr) = (x - scratch.pos[j], r as i64 - scratch.row[j]);
+            let d2 = dc * dc + dr * dr;
+            // Every inner pixel left out is farther than the reach, so within it this is the
+            // exact nearest, ties included.
+            if d2 <= r2 {
+                out[k] = Offset {
+                    du: dc as i32,
+                    dv: dr as i32,
+                };
+            } else {
+                unsettled.push((k, x, d2));
+            }
+        }
+    }
 }
 
 /// For every outer pixel of the collar (in the order of `collar.outer`), the offset to its
 /// nearest inner pixel under the (squared distance, row, column) tie-break; `None` when the
 /// collar has no inner pixel.
-pub fn outward_offsets(collar: &Collar) -> Option<Vec<Offset>> {
+pub fn outward_offsets(collar: &Collar, work: &mut Work) -> Option<Vec<Offset>> {
     if collar.n_inner == 0 {
         return None;
     }
-    if collar.n_outer == 0 {
-        return Some(Vec::new());
-    }
-    let cols = Columns::new(collar);
-    // Runs of outer pixels that share a box row: one envelope each.
-    let w = collar.width;
-    let mut runs = Vec::new();
-    let mut begin = 0;
-    for k in 1..=collar.n_outer {
-        if k == collar.n_outer || collar.outer[k] / w != collar.outer[begin] / w {
-            runs.push((collar.outer[begin] / w, begin..k));
-            begin = k;
+    let mut out = vec![Offset { du: 0, dv: 0 }; collar.n_outer];
+    let mut columns = Columns::new(collar);
+    let mut grid: Option<Grid> = None;
+    let mut scratch = Scratch::default();
+    let (mut queries, mut second, mut left) = (Vec::new(), Vec::new(), Vec::new());
+    for (r, ks) in collar.outer_rows() {
+        queries.clear();
+        queries.extend(ks.map(|k| (k, i64::from(collar.outer[k].1), FIRST_REACH * FIRST_REACH)));
+        second.clear();
+        settle_row(
+            &mut columns,
+            r,
+            &queries,
+            &mut out,
+            &mut second,
+            &mut scratch,
+            work,
+        );
+        if second.is_empty() {
+            continue;
         }
+        for q in second.iter_mut() {
+            if q.2 == i64::MAX {
+                let grid = grid.get_or_insert_with(|| Grid::new(collar, work));
+                q.2 = grid.bound(r, q.1 as usize);
+                work.grid_cells += 1;
+            }
+        }
+        left.clear();
+        settle_row(
+            &mut columns,
+            r,
+            &second,
+            &mut out,
+            &mut left,
+            &mut scratch,
+            work,
+        );
+        debug_assert!(left.is_empty(), "the second try is exact for every pixel");
     }
-    let per_row =
-        |(r, ks): &(usize, std::ops::Range<usize>)| nearest_in_row(collar, &cols, *r, ks.clone());
-    let rows: Vec<Vec<Offset>> = if collar.n_outer >= PARALLEL_MIN_OUTER {
-        runs.par_iter().map(per_row).collect()
-    } else {
-        runs.iter().map(per_row).collect()
-    };
-    Some(rows.concat())
+    Some(out)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mask::OUTER;
     use ndarray::Array2;
 
-    /// All pairs: the smallest (d², row, column) inner pixel of every outer pixel.
-    fn brute(collar: &Collar) -> Option<Vec<Offset>> {
-        let (h, w) = (collar.height, collar.width);
-        let inner: Vec<(usize, usize)> = (0..h * w)
-            .filter(|&i| collar.class[i] == INNER)
-            .map(|i| (i / w, i % w))
+    /// All pairs: the smallest (d², row, column) inner pixel of every outer pixel, row-major.
+    fn brute(m: &Array2<u8>) -> Option<Vec<Offset>> {
+        let inner: Vec<(usize, usize)> = m
+            .indexed_iter()
+            .filter(|(_, &v)| v == 2)
+            .map(|(p, _)| p)
             .collect();
         if inner.is_empty() {
             return None;
         }
-        let offsets = (0..h * w)
-            .filter(|&i| collar.class[i] == OUTER)
-            .map(|i| {
-                let (r, c) = (i / w, i % w);
+        let offsets = m
+            .indexed_iter()
+            .filter(|(_, &v)| v == 1)
+            .map(|((r, c), _)| {
                 let (_, qr, qc) = inner
                     .iter()
                     .map(|&(a, b)| (r.abs_diff(a).pow(2) + c.abs_diff(b).pow(2), a, b))
@@ -259,22 +424,32 @@ mod tests {
         Some(offsets)
     }
 
+    fn offsets(m: &Array2<u8>) -> (Option<Vec<Offset>>, Work) {
+        let collar = Collar::from_labels(m.view(), 1, 2).unwrap();
+        let mut work = Work::default();
+        (outward_offsets(&collar, &mut work), work)
+    }
+
+    struct XorShift(u64);
+    impl XorShift {
+        fn next(&mut self) -> u64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            self.0
+        }
+    }
+
     #[test]
     fn nearest_matches_all_pairs_with_ties_on_pseudo_random_grids() {
-        let mut state = 0x9e3779b97f4a7c15u64;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
+        let mut rng = XorShift(0x9e3779b97f4a7c15);
         for trial in 0..600 {
             let h = 1 + trial % 17;
             let w = 1 + (trial * 7) % 23;
             // Sparse inner pixels make wide, tie-rich searches; dense ones short ones.
             let density = [1, 2, 5, 20, 50][trial % 5];
             let m = Array2::from_shape_fn((h, w), |_| {
-                let v = next() % 100;
+                let v = rng.next() % 100;
                 if v < density {
                     2u8
                 } else if v < 80 {
@@ -283,12 +458,23 @@ mod tests {
                     0
                 }
             });
-            let collar = Collar::from_labels(m.view(), 1, 2);
-            assert_eq!(
-                outward_offsets(&collar),
-                brute(&collar),
-                "trial {trial}, {h}x{w}"
-            );
+            assert_eq!(offsets(&m).0, brute(&m), "trial {trial}, {h}x{w}");
+        }
+    }
+
+    #[test]
+    fn nearest_matches_all_pairs_on_large_sparse_grids_that_need_the_second_try() {
+        // Scattered pixels farther apart than the first reach, on images larger than a cell.
+        let mut rng = XorShift(0x2545f4914f6cdd1d);
+        for trial in 0..40 {
+            let (h, w) = (20 + trial * 3 % 70, 30 + trial * 7 % 90);
+            let per_mille = [1, 3, 10, 30][trial % 4];
+            let m = Array2::from_shape_fn((h, w), |_| match rng.next() % 1000 {
+                v if v < per_mille => 2u8,
+                v if v < 3 * per_mille => 1,
+                _ => 0,
+            });
+            assert_eq!(offsets(&m).0, brute(&m), "trial {trial}, {h}x{w}");
         }
     }
 
@@ -301,10 +487,7 @@ mod tests {
             m[[r, c]] = 2;
         }
         // The only outer pixel is the first (and only) entry of the list.
-        let at = |m: &Array2<u8>| {
-            let collar = Collar::from_labels(m.view(), 1, 2);
-            outward_offsets(&collar).unwrap()[0]
-        };
+        let at = |m: &Array2<u8>| offsets(m).0.unwrap()[0];
         assert_eq!(
             at(&m),
             Offset { du: 0, dv: 2 },
@@ -325,13 +508,47 @@ mod tests {
     }
 
     #[test]
-    fn a_lone_inner_pixel_far_away_is_found_in_linear_time() {
+    fn a_lone_inner_pixel_far_away_is_found_in_linear_work() {
         // The case that would make a search around each pixel quadratic.
         let mut m = Array2::<u8>::from_elem((400, 500), 1);
         m[[399, 0]] = 2;
-        let collar = Collar::from_labels(m.view(), 1, 2);
-        let off = outward_offsets(&collar).unwrap();
+        let (off, work) = offsets(&m);
+        let off = off.unwrap();
         assert_eq!(off[0], Offset { du: 0, dv: -399 });
         assert_eq!(off[499], Offset { du: 499, dv: -399 });
+        let n = (400 * 500) as u64;
+        assert!(work.total() <= 4 * n, "{work:?}");
+    }
+
+    #[test]
+    fn stray_pixels_cost_what_they_are_not_what_the_image_is() {
+        // A dense band plus a few strays spread over a large image: the work must not grow
+        // with the image's area.
+        let (h, w) = (2000, 2000);
+        let mut m = Array2::<u8>::zeros((h, w));
+        for c in 100..300 {
+            for r in 100..110 {
+                m[[r, c]] = 2;
+            }
+            for r in 110..120 {
+                m[[r, c]] = 1;
+            }
+        }
+        let mut rng = XorShift(7);
+        for _ in 0..200 {
+            let (r, c) = (
+                (rng.next() % h as u64) as usize,
+                (rng.next() % w as u64) as usize,
+            );
+            m[[r, c]] = 1 + (rng.next() % 2) as u8;
+        }
+        let (off, work) = offsets(&m);
+        assert_eq!(off, brute(&m));
+        let collar_px = (m.iter().filter(|&&v| v == 1 || v == 2).count()) as u64;
+        assert!(
+            work.total() < 100 * collar_px,
+            "{work:?} for {collar_px} pixels"
+        );
+        assert!(work.total() < (h * w / 10) as u64, "{work:?}");
     }
 }

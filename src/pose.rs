@@ -5,9 +5,14 @@ use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3};
 use crate::camera::Camera;
 use crate::error::{Error, Result};
 
-/// Tolerance on RᵀR = I, det R = 1 and the last row (0, 0, 0, 1): loose enough for matrices
-/// read from text at 6-7 digits, tight enough to refuse scaled or sheared transforms.
-const RIGID_TOL: f64 = 1e-5;
+/// The one tolerance on rigidity: the largest entry of |RᵀR − I| and of the last row's
+/// difference from (0, 0, 0, 1). A rotation printed to 3 decimals (as `tf2_echo` does) is off
+/// by up to ~3e-3; 5e-3 accepts it and still refuses any real scale, shear or projection.
+pub const RIGID_TOL: f64 = 5e-3;
+
+/// Below this error a transform counts as rigid as given (float64 rounding, 7+ digits), and
+/// its re-orthonormalisation is not worth a warning.
+pub const SILENT_TOL: f64 = 1e-6;
 
 /// A rotation and a translation, checked to be rigid (`T_to_from` maps points of `from`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -17,19 +22,28 @@ pub struct RigidTransform {
 }
 
 impl RigidTransform {
-    /// Checks a homogeneous 4x4 matrix; `arg` names it in the error.
-    pub fn from_matrix(m: &Matrix4<f64>, arg: &'static str) -> Result<Self> {
+    /// Checks a homogeneous 4x4 matrix; `arg` names it in the error. A matrix within
+    /// [`RIGID_TOL`] of rigid is accepted with its rotation replaced by the nearest rotation
+    /// (the orthogonal polar factor), so every pose built from it is exactly rigid; the
+    /// second value is its error when that is above [`SILENT_TOL`], for the caller to warn.
+    pub fn from_matrix(m: &Matrix4<f64>, arg: &'static str) -> Result<(Self, Option<f64>)> {
         if m.iter().any(|v| !v.is_finite()) {
             return Err(Error::invalid(arg, "has non-finite entries"));
         }
+        let fix = "pass an exactly rigid matrix: rebuild the rotation from a quaternion at full \
+                   precision (scipy.spatial.transform.Rotation.from_quat(q).as_matrix()) rather \
+                   than from printed digits";
         let last = m.fixed_view::<1, 4>(3, 0);
-        if (last[0].abs().max(last[1].abs()).max(last[2].abs())) > RIGID_TOL
-            || (last[3] - 1.0).abs() > RIGID_TOL
-        {
+        let last_err = last[0]
+            .abs()
+            .max(last[1].abs())
+            .max(last[2].abs())
+            .max((last[3] - 1.0).abs());
+        if last_err > RIGID_TOL {
             return Err(Error::invalid(
                 arg,
                 format!(
-                    "last row must be (0, 0, 0, 1), got ({}, {}, {}, {})",
+                    "last row must be (0, 0, 0, 1) within {RIGID_TOL}, got ({}, {}, {}, {})",
                     last[0], last[1], last[2], last[3]
                 ),
             ));
@@ -39,20 +53,29 @@ impl RigidTransform {
         if err > RIGID_TOL {
             return Err(Error::invalid(
                 arg,
-                format!("is not a rigid transform: its rotation block is not orthonormal (|RᵀR − I| = {err:.3e})"),
+                format!(
+                    "is not a rigid transform: its rotation block is off orthonormal by \
+                     |RᵀR − I| = {err:.3e}, more than the tolerance {RIGID_TOL} (a scale, a \
+                     shear or badly rounded entries); {fix}"
+                ),
             ));
         }
         let det = rotation.determinant();
-        if (det - 1.0).abs() > RIGID_TOL {
+        if det <= 0.0 {
             return Err(Error::invalid(
                 arg,
-                format!("is not a rigid transform: det R = {det:.6} (a reflection or a scale)"),
+                format!("is not a rigid transform: det R = {det:.6} (a reflection); {fix}"),
             ));
         }
-        Ok(RigidTransform {
-            rotation,
-            translation: m.fixed_view::<3, 1>(0, 3).into_owned(),
-        })
+        let rotation = nearest_rotation(&rotation);
+        let err = err.max(last_err);
+        Ok((
+            RigidTransform {
+                rotation,
+                translation: m.fixed_view::<3, 1>(0, 3).into_owned(),
+            },
+            (err > SILENT_TOL).then_some(err),
+        ))
     }
 
     /// The default `T_base_camera` of SPEC §1: the camera looks along base +x
@@ -73,6 +96,17 @@ impl RigidTransform {
         m.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.rotation);
         m.fixed_view_mut::<3, 1>(0, 3).copy_from(&self.translation);
         m
+    }
+}
+
+/// The rotation nearest to `m` in the Frobenius norm, U Vᵀ of its SVD, for a matrix with a
+/// positive determinant. Exact rotations come back unchanged up to rounding (~1e-16).
+fn nearest_rotation(m: &Matrix3<f64>) -> Matrix3<f64> {
+    let svd = m.svd(true, true);
+    match (svd.u, svd.v_t) {
+        (Some(u), Some(v_t)) => u * v_t,
+        // nalgebra always computes the requested factors; keep the input rather than panic.
+        _ => *m,
     }
 }
 
@@ -150,7 +184,9 @@ mod tests {
     #[test]
     fn default_transform_is_rigid_and_maps_optical_axis_to_base_x() {
         let t = RigidTransform::default_base_camera();
-        assert!(RigidTransform::from_matrix(&t.to_matrix(), "T").is_ok());
+        let (back, warn) = RigidTransform::from_matrix(&t.to_matrix(), "T").unwrap();
+        assert_eq!(warn, None);
+        assert!((back.rotation - t.rotation).amax() < 1e-15);
         assert_eq!(t.apply(&Vector3::z()), Vector3::x());
         assert_eq!(t.apply(&Vector3::x()), -Vector3::y());
         assert_eq!(t.apply(&Vector3::y()), -Vector3::z());
@@ -175,6 +211,25 @@ mod tests {
                     .arg(),
                 "T_base_camera"
             );
+        }
+    }
+
+    #[test]
+    fn rounded_rotations_are_made_orthonormal_and_reported() {
+        let r = Rotation3::from_euler_angles(0.3, -0.7, 1.1).into_inner();
+        for (decimals, tol) in [(5, 1e-4), (3, 5e-3)] {
+            let scale = 10f64.powi(decimals);
+            let mut m = RigidTransform {
+                rotation: r,
+                translation: Vector3::new(0.1, 0.2, 0.3),
+            }
+            .to_matrix();
+            m.iter_mut().for_each(|v| *v = (*v * scale).round() / scale);
+            let (t, err) = RigidTransform::from_matrix(&m, "T").unwrap();
+            assert!(err.is_some_and(|e| e > SILENT_TOL && e <= RIGID_TOL));
+            assert!((t.rotation.transpose() * t.rotation - Matrix3::identity()).amax() < 1e-14);
+            assert!((t.rotation.determinant() - 1.0).abs() < 1e-14);
+            assert!((t.rotation - r).amax() < tol, "{decimals} decimals");
         }
     }
 

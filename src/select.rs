@@ -3,17 +3,37 @@
 use ndarray::{Array2, ArrayView2};
 
 use crate::camera::Camera;
-use crate::depth::{neighbour_depth, DepthSample};
+use crate::depth::{nearest_valid_depth, neighbour_depth, DepthSample};
 use crate::error::{Error, Result};
 use crate::flatness::{flatness_grid, Flatness};
 use crate::mask::Collar;
 use crate::nearest::{outward_offsets, Offset};
 use crate::pose::{grasp_pose, GraspPose, RigidTransform};
+use crate::work::Work;
 
 /// Flatness values are compared on this grid, so that values equal up to floating-point noise
 /// (a straight collar edge gives F = 0 up to ~1e-17) tie, and the (row, column) tie-break of
 /// the spec decides the same way in every implementation and summation order.
 pub const FLATNESS_RESOLUTION: f64 = 1e-12;
+
+/// Plausible metres per depth unit: from a micrometre (sensors report at most 0.01 mm) to one
+/// metre. Kinect v1 PNGs use 0.001, TUM 0.0002, some Kinect v2 exports 0.0001.
+pub const DEPTH_SCALE_RANGE: (f64, f64) = (1e-6, 1.0);
+
+/// `depth_scale` must be finite and in [`DEPTH_SCALE_RANGE`].
+pub fn check_depth_scale(depth_scale: f64) -> Result<()> {
+    let (lo, hi) = DEPTH_SCALE_RANGE;
+    if !(lo..=hi).contains(&depth_scale) {
+        return Err(Error::invalid(
+            "depth_scale",
+            format!(
+                "must be between {lo:e} and {hi} metres per depth unit (0.001 for millimetres), \
+                 got {depth_scale:e}"
+            ),
+        ));
+    }
+    Ok(())
+}
 
 /// Parameters of the selection rule, checked once.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -35,12 +55,7 @@ impl SelectParams {
         flatness: Flatness,
         depth_scale: f64,
     ) -> Result<Self> {
-        if !(depth_scale.is_finite() && depth_scale > 0.0) {
-            return Err(Error::invalid(
-                "depth_scale",
-                format!("must be a finite number of metres per unit > 0, got {depth_scale}"),
-            ));
-        }
+        check_depth_scale(depth_scale)?;
         Ok(SelectParams {
             radius,
             min_neighbours: min_neighbours.unwrap_or(2 * radius),
@@ -100,6 +115,8 @@ pub struct Selection {
     pub n_inner: usize,
     pub left: SideStats,
     pub right: SideStats,
+    /// What the selection cost past the pass over the image.
+    pub work: Work,
 }
 
 fn check_depth_shape<M, D>(mask: &ArrayView2<'_, M>, depth: &ArrayView2<'_, D>) -> Result<()> {
@@ -115,7 +132,7 @@ fn check_depth_shape<M, D>(mask: &ArrayView2<'_, M>, depth: &ArrayView2<'_, D>) 
 
 /// The collar, its outward offsets and F, all from the mask alone; offsets and F are lists
 /// aligned with `collar.outer`.
-type CollarFlatness = (Collar, Option<Vec<Offset>>, Vec<Option<f64>>);
+type CollarFlatness = (Collar, Option<Vec<Offset>>, Vec<Option<f64>>, Work);
 
 fn collar_flatness<M: Copy + PartialEq>(
     mask: ArrayView2<'_, M>,
@@ -124,11 +141,19 @@ fn collar_flatness<M: Copy + PartialEq>(
     radius: usize,
     min_neighbours: usize,
     measure: Flatness,
-) -> CollarFlatness {
-    let collar = Collar::from_labels(mask, outer, inner);
-    let offsets = outward_offsets(&collar);
-    let f = flatness_grid(&collar, offsets.as_deref(), radius, min_neighbours, measure);
-    (collar, offsets, f)
+) -> Result<CollarFlatness> {
+    let collar = Collar::from_labels(mask, outer, inner)?;
+    let mut work = Work::default();
+    let offsets = outward_offsets(&collar, &mut work);
+    let f = flatness_grid(
+        &collar,
+        offsets.as_deref(),
+        radius,
+        min_neighbours,
+        measure,
+        &mut work,
+    );
+    Ok((collar, offsets, f, work))
 }
 
 /// F at every candidate outer pixel of the image, NaN elsewhere (for plots and debugging).
@@ -139,17 +164,16 @@ pub fn flatness_map<M: Copy + PartialEq>(
     radius: usize,
     min_neighbours: Option<usize>,
     measure: Flatness,
-) -> Array2<f64> {
+) -> Result<Array2<f64>> {
     let mut out = Array2::from_elem(mask.dim(), f64::NAN);
     let min_n = min_neighbours.unwrap_or(2 * radius);
-    let (collar, _, f) = collar_flatness(mask, outer, inner, radius, min_n, measure);
+    let (collar, _, f, _) = collar_flatness(mask, outer, inner, radius, min_n, measure)?;
     for (k, v) in f.iter().enumerate() {
         if let Some(v) = v {
-            let (r, c) = collar.outer_rc(k);
-            out[[collar.row0 + r, collar.col0 + c]] = *v;
+            out[collar.outer_rc(k)] = *v;
         }
     }
-    out
+    Ok(out)
 }
 
 /// Chooses at most one grasp per image side (left first) per SPEC §2, and with a camera their
@@ -163,14 +187,14 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
     camera: Option<(&Camera, &RigidTransform)>,
 ) -> Result<Selection> {
     check_depth_shape(&mask, &depth)?;
-    let (collar, offsets, f) = collar_flatness(
+    let (collar, offsets, f, work) = collar_flatness(
         mask,
         outer,
         inner,
         params.radius,
         params.min_neighbours,
         params.flatness,
-    );
+    )?;
     let mut selection = Selection {
         grasps: Vec::new(),
         centre: collar.centre,
@@ -178,6 +202,7 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
         n_inner: collar.n_inner,
         left: SideStats::default(),
         right: SideStats::default(),
+        work,
     };
     let (Some((centre_u, _)), Some(offsets)) = (collar.centre, offsets) else {
         return Ok(selection);
@@ -187,8 +212,7 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
     let mut best: [Option<(i64, f64, usize, f64)>; 2] = [None, None];
     for (k, value) in f.iter().enumerate() {
         let Some(fv) = *value else { continue };
-        let (r, c) = collar.outer_rc(k);
-        let (u, v) = (collar.col0 + c, collar.row0 + r);
+        let (v, u) = collar.outer_rc(k);
         let side = usize::from((u as f64) >= centre_u);
         let stats = if side == 0 {
             &mut selection.left
@@ -209,8 +233,7 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
         let Some((_, fv, k, z)) = choice else {
             continue;
         };
-        let (r, c) = collar.outer_rc(k);
-        let (u, v) = (collar.col0 + c, collar.row0 + r);
+        let (v, u) = collar.outer_rc(k);
         let (k_cos, k_sin) = offsets[k].unit();
         let pose = camera.map(|(cam, t)| grasp_pose(cam, t, u as f64, v as f64, z, k_cos, k_sin));
         selection.grasps.push(PixelGrasp {
@@ -225,4 +248,79 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
         });
     }
     Ok(selection)
+}
+
+/// The grasp at a given pixel (u, v) with outward image direction `direction` (any non-zero
+/// vector; it is normalised), labelled `side`: the pose [`select`] would build there.
+///
+/// The depth is the mean valid 4-neighbour depth (SPEC §2.5); when there is none and
+/// `search_radius > 0`, the valid depth of the nearest pixel within `search_radius` (the
+/// smallest (squared distance, row, column)). `None` when neither gives a depth. The grasp's
+/// `flatness` is NaN: no window was evaluated.
+#[allow(clippy::too_many_arguments)]
+pub fn grasp_at<D: DepthSample>(
+    depth: ArrayView2<'_, D>,
+    u: usize,
+    v: usize,
+    direction: (f64, f64),
+    depth_scale: f64,
+    side: Side,
+    search_radius: usize,
+    camera: Option<(&Camera, &RigidTransform)>,
+) -> Result<Option<PixelGrasp>> {
+    check_depth_scale(depth_scale)?;
+    let (h, w) = depth.dim();
+    if u >= w {
+        return Err(Error::invalid(
+            "u",
+            format!("column {u} is outside the depth image's {w} columns"),
+        ));
+    }
+    if v >= h {
+        return Err(Error::invalid(
+            "v",
+            format!("row {v} is outside the depth image's {h} rows"),
+        ));
+    }
+    let (dx, dy) = direction;
+    let norm = dx.hypot(dy);
+    if !(norm.is_finite() && norm > 0.0 && (dx / norm).is_finite() && (dy / norm).is_finite()) {
+        return Err(Error::invalid(
+            "direction",
+            format!("must be a finite, non-zero (k_cos, k_sin), got ({dx}, {dy})"),
+        ));
+    }
+    let (k_cos, k_sin) = (dx / norm, dy / norm);
+    let z = neighbour_depth(&depth, v, u, depth_scale).or_else(|| {
+        (search_radius > 0)
+            .then(|| nearest_valid_depth(&depth, v, u, search_radius, depth_scale))
+            .flatten()
+            .map(|(z, _)| z)
+    });
+    let Some(z) = z else { return Ok(None) };
+    let pose = camera.map(|(cam, t)| grasp_pose(cam, t, u as f64, v as f64, z, k_cos, k_sin));
+    Ok(Some(PixelGrasp {
+        side,
+        u,
+        v,
+        flatness: f64::NAN,
+        k_cos,
+        k_sin,
+        depth: z,
+        pose,
+    }))
+}
+
+impl Side {
+    /// "left" or "right".
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "left" => Ok(Side::Left),
+            "right" => Ok(Side::Right),
+            other => Err(Error::invalid(
+                "side",
+                format!("expected \"left\" or \"right\", got {other:?}"),
+            )),
+        }
+    }
 }

@@ -5,9 +5,9 @@ use nalgebra::{Matrix4, Vector3};
 use ndarray::Array2;
 use proptest::prelude::*;
 
-use _core::flatness::Flatness;
-use _core::select::{flatness_map, select, SelectParams, Side, FLATNESS_RESOLUTION};
-use _core::{Camera, RigidTransform};
+use graspsel::flatness::Flatness;
+use graspsel::select::{flatness_map, select, SelectParams, Side, FLATNESS_RESOLUTION};
+use graspsel::{Camera, RigidTransform};
 
 /// The spec read literally: all-pairs nearest inner pixel and a per-pixel window scan.
 mod graspsel_core_oracle {
@@ -92,6 +92,20 @@ fn mask_strategy(max: usize) -> impl Strategy<Value = Array2<u8>> {
     })
 }
 
+/// Scattered single pixels of both classes on images larger than the nearest-pixel step's
+/// first reach and grid cell, so that the second try and the grid are exercised.
+fn sparse_strategy() -> impl Strategy<Value = Array2<u8>> {
+    (20usize..70, 20usize..90).prop_flat_map(|(h, w)| {
+        prop::collection::vec((0..h, 0..w, 1u8..3), 1..30).prop_map(move |px| {
+            let mut m = Array2::<u8>::zeros((h, w));
+            for (r, c, label) in px {
+                m[[r, c]] = label;
+            }
+            m
+        })
+    })
+}
+
 /// An elliptic collar: inner band inside an outer band, as a segmented collar looks.
 fn collar_mask(h: usize, w: usize, rx: f64, ry: f64, band: f64, width: f64) -> Array2<u8> {
     let (cy, cx) = (h as f64 / 2.0, w as f64 / 2.0);
@@ -119,7 +133,7 @@ proptest! {
     fn flatness_map_matches_brute_force(mask in mask_strategy(24), radius in 0usize..5,
                                         circular in any::<bool>()) {
         let measure = if circular { Flatness::Circular } else { Flatness::Paper };
-        let got = flatness_map(mask.view(), 1, 2, radius, None, measure);
+        let got = flatness_map(mask.view(), 1, 2, radius, None, measure).unwrap();
         let has_inner = mask.iter().any(|&v| v == 2);
         let want = if has_inner { flatness(&mask, radius, 2 * radius, circular) }
                    else { Array2::from_elem(mask.dim(), f64::NAN) };
@@ -129,8 +143,19 @@ proptest! {
     }
 
     #[test]
-    fn large_windows_use_tables_that_still_match(mask in mask_strategy(20), radius in 8usize..14) {
-        let got = flatness_map(mask.view(), 1, 2, radius, Some(1), Flatness::Paper);
+    fn sparse_strays_match_brute_force(mask in sparse_strategy(), radius in 0usize..30) {
+        let got = flatness_map(mask.view(), 1, 2, radius, Some(0), Flatness::Circular).unwrap();
+        if mask.iter().any(|&v| v == 2) {
+            let want = flatness(&mask, radius, 0, true);
+            for (g, w) in got.iter().zip(want.iter()) {
+                prop_assert!(close(*g, *w, 1e-9), "got {g}, want {w}");
+            }
+        }
+    }
+
+    #[test]
+    fn large_windows_still_match(mask in mask_strategy(20), radius in 8usize..14) {
+        let got = flatness_map(mask.view(), 1, 2, radius, Some(1), Flatness::Paper).unwrap();
         if mask.iter().any(|&v| v == 2) {
             let want = flatness(&mask, radius, 1, false);
             for (g, w) in got.iter().zip(want.iter()) {
@@ -201,8 +226,8 @@ proptest! {
         let mut m = Matrix4::identity();
         m.fixed_view_mut::<3, 3>(0, 0).copy_from(rot.matrix());
         m.fixed_view_mut::<3, 1>(0, 3).copy_from(&Vector3::new(tx, ty, tz));
-        let t = RigidTransform::from_matrix(&m, "T").unwrap();
-        let p = _core::pose::grasp_pose(&cam, &t, u, v, z, theta.cos(), theta.sin());
+        let (t, _) = RigidTransform::from_matrix(&m, "T").unwrap();
+        let p = graspsel::pose::grasp_pose(&cam, &t, u, v, z, theta.cos(), theta.sin());
         let r = p.rotation;
         prop_assert!((r.transpose() * r - nalgebra::Matrix3::identity()).amax() < 1e-9);
         prop_assert!((r.determinant() - 1.0).abs() < 1e-9);
@@ -296,4 +321,73 @@ fn shape_mismatch_names_depth() {
         "depth_scale"
     );
     assert_eq!(Flatness::parse("flat").unwrap_err().arg(), "flatness");
+}
+
+#[test]
+fn grasp_at_rebuilds_the_pose_select_chose_and_borrows_depth_within_its_radius() {
+    let mask = collar_mask(120, 160, 40.0, 28.0, 6.0, 5.0);
+    let mut depth = flat_depth(120, 160);
+    let params = SelectParams::new(3, None, Flatness::Paper, 0.001).unwrap();
+    let cam = Camera::new(500.0, 500.0, 80.0, 60.0).unwrap();
+    let t = RigidTransform::default_base_camera();
+    let sel = select(mask.view(), 1, 2, depth.view(), &params, Some((&cam, &t))).unwrap();
+    assert_eq!(sel.grasps.len(), 2);
+    for g in &sel.grasps {
+        // Any length of the same direction gives the same grasp.
+        let dir = (3.0 * g.k_cos, 3.0 * g.k_sin);
+        let at = graspsel::select::grasp_at(
+            depth.view(),
+            g.u,
+            g.v,
+            dir,
+            0.001,
+            g.side,
+            0,
+            Some((&cam, &t)),
+        )
+        .unwrap()
+        .unwrap();
+        assert_eq!((at.u, at.v, at.side, at.depth), (g.u, g.v, g.side, g.depth));
+        assert!(at.flatness.is_nan());
+        assert!((at.k_cos - g.k_cos).abs() < 1e-15 && (at.k_sin - g.k_sin).abs() < 1e-15);
+        let (a, b) = (at.pose.unwrap(), g.pose.unwrap());
+        assert!((a.matrix() - b.matrix()).amax() < 1e-12);
+    }
+    // A hole 5 pixels wide around (80, 60): no 4-neighbour depth; the nearest valid pixel
+    // is 3 away, straight up (row 57) before left (column 77) by the row rule.
+    for r in 58..63 {
+        for c in 78..83 {
+            depth[[r, c]] = 0;
+        }
+    }
+    depth[[57, 80]] = 700;
+    depth[[60, 77]] = 900;
+    let at = |radius| {
+        graspsel::select::grasp_at(
+            depth.view(),
+            80,
+            60,
+            (1.0, 0.0),
+            0.001,
+            Side::Right,
+            radius,
+            None,
+        )
+        .unwrap()
+    };
+    assert_eq!(at(0), None);
+    assert_eq!(at(2), None);
+    let g = at(3).unwrap();
+    assert!((g.depth - 0.7).abs() < 1e-12 && g.pose.is_none() && g.side == Side::Right);
+    // Bad pixels and directions name the argument.
+    let err = |u, v, d| {
+        graspsel::select::grasp_at(depth.view(), u, v, d, 0.001, Side::Left, 0, None)
+            .unwrap_err()
+            .arg()
+    };
+    assert_eq!(err(160, 0, (1.0, 0.0)), "u");
+    assert_eq!(err(0, 120, (1.0, 0.0)), "v");
+    assert_eq!(err(0, 0, (0.0, 0.0)), "direction");
+    assert_eq!(err(0, 0, (f64::NAN, 1.0)), "direction");
+    assert_eq!(err(0, 0, (f64::INFINITY, 1.0)), "direction");
 }

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import graspsel
+from benchmarks.baselines import numpy_select
 from graspsel.examples import collar_example
 
 SCENE = collar_example((60, 80))
@@ -106,6 +107,25 @@ def test_odd_but_valid_inputs_do_not_fail():
 
 DTYPES_MASK = st.sampled_from([np.uint8, np.int16, np.uint32, np.int64, np.float32, bool])
 DTYPES_DEPTH = st.sampled_from([np.uint16, np.uint32, np.float32, np.float64, np.int32])
+SCALES = st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True),
+                   st.floats(1e-6, 1.0))
+
+
+def valid_call(mask, depth, radius, depth_scale) -> bool:
+    """The rules of docs/select.md: what select must accept (and all else it must refuse)."""
+    if mask.ndim != 2 or depth.ndim != 2 or mask.shape != depth.shape:
+        return False
+    if not np.issubdtype(mask.dtype, np.integer) or mask.dtype == bool:
+        return False
+    if depth.dtype not in (np.uint16, np.uint32, np.float32, np.float64):
+        return False
+    if radius < 0:
+        return False
+    if depth_scale is None:
+        return True
+    if np.issubdtype(depth.dtype, np.floating):
+        return False  # float depth is metres; a scale with it is refused
+    return 1e-6 <= depth_scale <= 1.0
 
 
 @settings(max_examples=300, deadline=None)
@@ -117,35 +137,156 @@ DTYPES_DEPTH = st.sampled_from([np.uint16, np.uint32, np.float32, np.float64, np
     ),
     depth=hnp.arrays(DTYPES_DEPTH, hnp.array_shapes(min_dims=1, max_dims=3, max_side=40)),
     radius=st.integers(-2, 50),
-    depth_scale=st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True)),
+    depth_scale=SCALES,
     use_camera=st.booleans(),
 )
-def test_fuzz_select_returns_grasps_or_raises_value_or_type_error(mask, depth, radius,
-                                                                  depth_scale, use_camera):
+def test_fuzz_select_accepts_exactly_the_valid_inputs_and_answers_them(mask, depth, radius,
+                                                                         depth_scale, use_camera):
     if mask.ndim == 2 and depth.ndim == 2 and mask.shape != depth.shape:
         # Make matching shapes common enough to exercise the core, not only the checks.
         depth = np.resize(depth, mask.shape)
+    valid = valid_call(mask, depth, radius, depth_scale)
     try:
         grasps = graspsel.select(mask, depth, radius=radius, depth_scale=depth_scale,
                                  camera=CAM if use_camera else None)
-    except (ValueError, TypeError):
+    except (ValueError, TypeError) as e:
+        assert not valid, f"a valid call raised {e!r}"
         return
-    assert len(grasps) <= 2
+    assert valid, "an invalid call returned instead of raising"
+    # Valid input gets an answer: as many grasps, on the same sides, as the independent
+    # baseline finds candidates with depth for (the pixels themselves may differ only by
+    # floating-point ties of the baseline's box filters, which the tests in test_select.py
+    # rule out on tie-free masks).
+    want = numpy_select.select_pixels(mask, depth, radius=radius, depth_scale=depth_scale)
+    assert [g.side for g in grasps] == [w[0] for w in want]
+    flat = numpy_select.flatness_map(mask, radius=radius)
+    scale = depth_scale or (0.001 if np.issubdtype(depth.dtype, np.integer) else 1.0)
+    z = numpy_select.neighbour_depth(depth.astype(np.float64) * scale)
     for g in grasps:
         u, v = g.pixel
-        assert mask[v, u] == 1
-        assert np.isfinite(g.depth) and g.depth > 0
+        assert mask[v, u] == 1 and np.isfinite(flat[v, u])
+        assert g.depth == pytest.approx(z[v, u], rel=1e-12)
         if use_camera:
             assert np.isfinite(g.pose).all()
 
 
-def test_pathological_masks_finish():
-    # A lone inner pixel under a sea of outer pixels, and a checkerboard of the two: both are
-    # linear-time for the distance transform, where a search around each pixel is quadratic.
+def work_per_pixel(mask: np.ndarray, depth: np.ndarray, **kw) -> float:
+    report = graspsel.select_report(mask, depth, **kw)
+    return report.work["total"] / max(1, report.n_outer + report.n_inner)
+
+
+def test_pathological_masks_cost_a_bounded_number_of_steps_per_collar_pixel():
+    # A lone inner pixel under a sea of outer pixels, and a checkerboard of the two, where a
+    # search around each pixel is quadratic; the core's operation count must stay a small
+    # multiple of the collar's pixels (the time follows it: see benchmarks/bench_select.py).
     lone = np.ones((1500, 1500), np.uint8)
     lone[-1, 0] = 2
     depth = np.full(lone.shape, 1000, np.uint16)
     grasps = graspsel.select(lone, depth, radius=2)
     assert [g.side for g in grasps] == ["left", "right"]
+    assert work_per_pixel(lone, depth, radius=2) < 8
     checker = (np.indices((800, 800)).sum(axis=0) % 2 + 1).astype(np.uint8)
     assert len(graspsel.select(checker, depth[:800, :800])) == 2
+    assert work_per_pixel(checker, depth[:800, :800]) < 8
+
+
+def test_stray_pixels_cost_what_they_are_not_the_image_area():
+    scene = collar_example((240, 320))
+    rng = np.random.default_rng(3)
+    mask = scene.mask.copy()
+    for _ in range(150):  # stray blobs of both classes all over the image
+        r, c = rng.integers(0, 236), rng.integers(0, 316)
+        mask[r:r + rng.integers(1, 4), c:c + rng.integers(1, 4)] = rng.integers(1, 3)
+    depth = scene.depth
+    small = graspsel.select_report(mask, depth).work
+    # The same content in an image with 16 times the area: no more work outside the grid of
+    # 16x16 cells (1/256 of the area, the only part that is sized by the image).
+    big_mask = np.zeros((960, 1280), np.uint8)
+    big_mask[:240, :320] = mask
+    big_depth = np.zeros((960, 1280), np.uint16)
+    big_depth[:240, :320] = depth
+    big = graspsel.select_report(big_mask, big_depth).work
+    assert big["total"] - big["grid_cells"] <= 1.2 * (small["total"] - small["grid_cells"])
+    assert big["grid_cells"] <= 2 * (960 * 1280) // 256 + small["grid_cells"]
+    assert work_per_pixel(mask, depth) < 8
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("scale", [0.001, 1.0])
+def test_float_depth_with_a_depth_scale_is_refused(dtype, scale):
+    depth = (SCENE.depth * 0.001).astype(dtype)
+    with pytest.raises(graspsel.InputError, match="metres already") as info:
+        call(depth=depth, depth_scale=scale)
+    assert info.value.arg == "depth_scale"
+    assert [g.pixel for g in call(depth=depth)] == [g.pixel for g in call()]
+
+
+@pytest.mark.parametrize("scale", [1e-7, 0.0, -0.001, 2.0, float("inf"), float("nan"), 5e-324])
+def test_implausible_depth_scales_are_refused(scale):
+    with pytest.raises(graspsel.InputError, match="depth_scale") as info:
+        call(depth_scale=scale)
+    assert info.value.arg == "depth_scale"
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1e-4, 1 / 5000, 0.001, 1.0])
+def test_plausible_depth_scales_are_accepted(scale):
+    depth = np.full(SCENE.mask.shape, 800, np.uint16)
+    assert all(g.depth == pytest.approx(800 * scale) for g in call(depth=depth, depth_scale=scale))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "arg"),
+    [
+        ({"fx": 5e-324, "fy": 500.0, "cx": 0.0, "cy": 0.0}, "fx"),
+        ({"fx": 500.0, "fy": 0.5, "cx": 0.0, "cy": 0.0}, "fy"),
+        ({"fx": 2e6, "fy": 500.0, "cx": 0.0, "cy": 0.0}, "fx"),
+        ({"fx": 500.0, "fy": 500.0, "cx": 1e300, "cy": 0.0}, "cx"),
+        ({"fx": 500.0, "fy": 500.0, "cx": 0.0, "cy": -2e6}, "cy"),
+    ],
+)
+def test_implausible_intrinsics_are_refused(kwargs, arg):
+    with pytest.raises(graspsel.InputError, match=r"between|within") as info:
+        graspsel.Camera(**kwargs)
+    assert info.value.arg == arg
+
+
+def rounded_pose(decimals: int) -> tuple[np.ndarray, np.ndarray]:
+    """A full-precision base-from-camera transform and the same printed to `decimals`."""
+    yaw, pitch = np.deg2rad(33.0), np.deg2rad(-12.0)
+    rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    ry = np.array([[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0],
+                   [-np.sin(pitch), 0, np.cos(pitch)]])
+    t = np.eye(4)
+    t[:3, :3] = rz @ ry @ graspsel.default_T_base_camera()[:3, :3]
+    t[:3, 3] = [0.31, -0.12, 0.95]
+    return t, np.round(t, decimals)
+
+
+@pytest.mark.parametrize(("decimals", "tol"), [(5, 1e-4), (3, 4e-3)])
+def test_rounded_transforms_are_made_rigid_with_a_warning(decimals, tol):
+    exact, rounded = rounded_pose(decimals)
+    want = call(camera=CAM, T_base_camera=exact)
+    with pytest.warns(UserWarning, match=r"T_base_camera: off rigid by .*nearest rotation"):
+        got = call(camera=CAM, T_base_camera=rounded)
+    assert [g.pixel for g in got] == [g.pixel for g in want]
+    for g, w in zip(got, want):
+        r = g.pose[:3, :3]
+        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(g.pose, w.pose, atol=tol)
+
+
+def test_exact_transforms_give_no_warning():
+    exact, _ = rounded_pose(5)
+    # pytest's filterwarnings = error turns any warning here into a failure.
+    assert len(call(camera=CAM, T_base_camera=exact)) == 2
+    assert len(call(camera=CAM, T_base_camera=np.round(exact, 12))) == 2
+
+
+@pytest.mark.parametrize("shear", [0.012, 0.05])
+def test_transforms_beyond_the_tolerance_are_refused_saying_how_to_fix_them(shear):
+    exact, _ = rounded_pose(5)
+    bad = exact.copy()
+    bad[0, 1] += shear
+    with pytest.raises(graspsel.InputError, match=r"tolerance 0\.005.*from_quat") as info:
+        call(camera=CAM, T_base_camera=bad)
+    assert info.value.arg == "T_base_camera"

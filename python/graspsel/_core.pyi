@@ -1,6 +1,6 @@
 """Type stubs and user documentation of graspsel's Rust core (``graspsel._core``)."""
 
-from typing import Any, Literal, final
+from typing import Any, ClassVar, Literal, final
 
 import numpy as np
 import numpy.typing as npt
@@ -14,6 +14,7 @@ __all__ = [
     "__version__",
     "default_T_base_camera",
     "flatness_map",
+    "grasp_at",
     "select",
     "select_report",
 ]
@@ -25,17 +26,29 @@ __version__: str
 FLATNESS_RESOLUTION: float
 
 class InputError(ValueError):
-    """An argument has a wrong value or shape; the message starts with the argument's name."""
+    """An argument has a wrong value or shape; the message starts with the argument's name.
+
+    Raised from ``graspsel`` (its ``__module__`` is ``"graspsel"``), so it pickles across
+    processes with its message and ``arg`` intact.
+    """
+
+    #: The name of the argument that is wrong, e.g. ``"depth_scale"``.
+    arg: str
 
 @final
 class Camera:
     """Pinhole intrinsics in pixels; optical frame x right, y down, z forward.
 
+    Equal by value, hashable, picklable.
+
     Args:
-        fx: focal length along u, > 0.
-        fy: focal length along v, > 0.
-        cx: principal point column.
-        cy: principal point row.
+        fx: focal length along u, in pixels, between 1 and 1e6.
+        fy: focal length along v, in pixels, between 1 and 1e6.
+        cx: principal point column, within 1e6 pixels of the image origin.
+        cy: principal point row, within 1e6 pixels of the image origin.
+
+    Raises:
+        InputError: a value out of range or not finite; ``arg`` names it.
     """
 
     def __new__(cls, fx: float, fy: float, cx: float, cy: float) -> Camera: ...
@@ -55,12 +68,14 @@ class Camera:
     def to_dict(self) -> dict[str, float]: ...
     def __getnewargs__(self) -> tuple[float, float, float, float]: ...
     def __eq__(self, other: object, /) -> bool: ...
+    def __hash__(self) -> int: ...
 
 @final
 class Grasp:
     """One grasp, chosen on one image side of the collar. Immutable.
 
-    The pose attributes are ``None`` unless ``select`` was given a camera.
+    The pose attributes are ``None`` unless ``select`` was given a camera. Equal by value
+    (a NaN flatness equals NaN), picklable, not hashable.
     """
 
     @property
@@ -71,7 +86,7 @@ class Grasp:
         """(u, v): column and row."""
     @property
     def flatness(self) -> float:
-        """F at the pixel; lower is flatter."""
+        """F at the pixel; lower is flatter. NaN for a grasp from ``grasp_at``."""
     @property
     def direction(self) -> tuple[float, float]:
         """(K_cos, K_sin): unit image direction from the inner edge out to the outer edge."""
@@ -94,11 +109,14 @@ class Grasp:
     def quaternion(self) -> tuple[float, float, float, float] | None:
         """The pose's rotation as (x, y, z, w), w >= 0."""
     def to_dict(self) -> dict[str, Any]:
-        """Plain Python values, ready for ``json.dump``."""
+        """Plain Python values, ready for ``json.dump``; a NaN flatness is ``None``."""
+    def __eq__(self, other: object, /) -> bool: ...
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]: ...
+    __hash__: ClassVar[None]  # type: ignore[assignment]
 
 @final
 class Selection:
-    """``select_report``'s result: the grasps and what led to them."""
+    """``select_report``'s result: the grasps and what led to them. Equal by value, picklable."""
 
     @property
     def grasps(self) -> list[Grasp]: ...
@@ -114,7 +132,15 @@ class Selection:
         """``{"candidates": n, "skipped_no_depth": n}``: candidates with depth, and without."""
     @property
     def right(self) -> dict[str, int]: ...
+    @property
+    def work(self) -> dict[str, int]:
+        """Elementary steps of the core past its one pass over the image: ``column_lookups``,
+        ``envelope_sites``, ``grid_cells``, ``window_updates`` and their ``total``. A
+        machine-independent cost, which follows the number of collar pixels."""
     def to_dict(self) -> dict[str, Any]: ...
+    def __eq__(self, other: object, /) -> bool: ...
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]: ...
+    __hash__: ClassVar[None]  # type: ignore[assignment]
 
 _Flatness = Literal["paper", "circular"]
 
@@ -138,8 +164,11 @@ def select(
         depth: (H, W) depth aligned with the mask; 0 and NaN mean no depth.
         camera: intrinsics; with it the grasps carry 3-D points and poses.
         T_base_camera: 4x4 rigid transform from the optical frame to the robot base; default
-            the camera looking along base +x (``default_T_base_camera()``).
-        depth_scale: metres per depth unit; default 0.001 for integer depth, 1.0 for float.
+            the camera looking along base +x (``default_T_base_camera()``). Off rigid by at
+            most 5e-3 (|RᵀR − I|, last row), as a rotation printed to 3 decimals is, it is
+            replaced by the nearest rigid transform, with a ``UserWarning`` above 1e-6.
+        depth_scale: metres per unit of integer depth, between 1e-6 and 1; default 0.001.
+            Float depth is metres: giving a depth_scale with it is an ``InputError``.
         outer_label: the label of the collar's outer edge.
         inner_label: the label of the collar's inner edge.
         radius: half-width r of the (2r+1)x(2r+1) flatness window.
@@ -147,7 +176,7 @@ def select(
         flatness: "paper" (eq. 9) or "circular" (circular variance of the directions).
 
     Raises:
-        InputError: a wrong shape or value; the message names the argument.
+        InputError: a wrong shape or value; the message and ``arg`` name the argument.
         TypeError: an argument of the wrong type or dtype.
     """
 
@@ -176,6 +205,44 @@ def flatness_map(
     flatness: _Flatness = "paper",
 ) -> npt.NDArray[np.float64]:
     """F at every candidate outer pixel, NaN elsewhere: float64 (H, W), for plots and debugging."""
+
+def grasp_at(
+    depth: npt.NDArray[np.uint16 | np.uint32 | np.float32 | np.float64],
+    u: int,
+    v: int,
+    direction: tuple[float, float] | npt.ArrayLike,
+    *,
+    camera: Camera | None = None,
+    T_base_camera: npt.ArrayLike | None = None,
+    depth_scale: float | None = None,
+    side: Literal["left", "right"] = "left",
+    search_radius: int = 0,
+) -> Grasp | None:
+    """The grasp ``select`` would build at pixel (u, v) with outward image direction
+    ``direction``.
+
+    Args:
+        depth: (H, W) depth image; 0 and NaN mean no depth.
+        u: pixel column.
+        v: pixel row.
+        direction: (K_cos, K_sin), any finite non-zero length (it is normalised).
+        camera: intrinsics; with it the grasp carries its 3-D point and pose.
+        T_base_camera: as for ``select``.
+        depth_scale: as for ``select`` (integer depth only; default 0.001).
+        side: the label the grasp carries, "left" or "right".
+        search_radius: when no 4-neighbour of (u, v) has depth, the depth of the nearest valid
+            pixel within this Euclidean distance (the smallest (squared distance, row,
+            column)); 0 turns the search off.
+
+    Returns:
+        The grasp at (u, v) (``flatness`` NaN: no window is evaluated), or None when no depth
+        was found.
+
+    Raises:
+        InputError: a pixel outside the image, a zero or non-finite direction, or any value
+            ``select`` refuses; ``arg`` names it.
+        TypeError: an argument of the wrong type or dtype.
+    """
 
 def default_T_base_camera() -> npt.NDArray[np.float64]:
     """SPEC §1's default: base x = optical z, base y = -optical x, base z = -optical y."""
