@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from graspsel._core import Camera, Grasp, Selection, select_report
+from graspsel._optional import require
 from graspsel.labels import CLASS_NAMES
 
 # Plausible range of a depth sensor's median valid depth, metres. Outside it the units are
@@ -112,6 +113,7 @@ def _as_camera(camera: Any) -> Camera | None:
 
 def _default_segmenter(device: Any) -> Any:
     """``Segmenter.default()``, with an error that says what to do when no model ships."""
+    require("torch")  # without torch: an error naming the extra, not "No module named torch"
     from graspsel.segmenter import Segmenter
 
     default = getattr(Segmenter, "default", None)
@@ -180,6 +182,7 @@ class Pipeline:
         if segmenter is None:
             segmenter = _default_segmenter(device)
         elif isinstance(segmenter, (str, os.PathLike)):
+            require("torch")
             from graspsel.segmenter import Segmenter
 
             segmenter = Segmenter.from_checkpoint(segmenter, device=device)
