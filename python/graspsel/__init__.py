@@ -21,6 +21,7 @@ from graspsel._core import (
     __version__,
     default_T_base_camera,
     flatness_map,
+    grasp_at,
     select,
     select_report,
 )
@@ -36,6 +37,7 @@ __all__ = [
     "__version__",
     "default_T_base_camera",
     "flatness_map",
+    "grasp_at",
     "select",
     "select_report",
 ]
