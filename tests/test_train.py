@@ -229,3 +229,29 @@ def test_nyudv2_recipe_dispatches_to_the_nyu_reader(tmp_path):
     assert ckpt["normalization"]["depth_scale"] is None
     names = [k[4:] for k in ckpt["history"][0] if k.startswith("iou_")]
     assert len(names) == 40 and names[0] == "wall"
+
+
+def test_init_fine_tunes_from_a_float16_checkpoint(data, tmp_path):
+    from graspsel.checkpoint import save_checkpoint
+
+    train_tiny(data, tmp_path / "a", "train.epochs=1", "augment.grid_every=0")
+    src = load_checkpoint(tmp_path / "a" / "best.pt")
+    half = {k: v.half() if v.is_floating_point() else v for k, v in src["state_dict"].items()}
+    norm = dict(src["normalization"], depth_mean=[2.0])  # to see it is the one used
+    save_checkpoint(tmp_path / "ship.pt", model_name=src["model"]["name"],
+                    model_kwargs=src["model"]["kwargs"], state_dict=half, normalization=norm)
+    out = tmp_path / "b"
+    # The recipe names another backbone: the checkpoint's model section wins.
+    assert cli(["train", "--config", str(TINY), "--data", str(data), "--out", str(out),
+                "--init", str(tmp_path / "ship.pt"), "--epochs", "1", "train.lr=1e-12",
+                "model.backbone=resnet18", "augment.grid_every=0"]) == 0
+    got = load_checkpoint(out / "last.pt")
+    assert got["model"] == src["model"] and got["epoch"] == 1
+    assert got["normalization"]["depth_mean"] == [2.0]
+    assert got["config"]["model"]["backbone"] == "resnet18_slim"
+    k = next(k for k in got["state_dict"] if k.endswith("conv1.weight"))
+    assert got["state_dict"][k].dtype == torch.float32
+    assert torch.allclose(got["state_dict"][k], half[k].float(), atol=1e-6)
+    assert cli(["train", "--config", str(TINY), "--data", str(data), "--out",
+                str(tmp_path / "c"), "--init", str(tmp_path / "ship.pt"), "--resume",
+                str(out / "last.pt")]) == 2

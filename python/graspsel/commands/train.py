@@ -25,6 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--epochs", type=int, help="same as train.epochs=N")
     p.add_argument("--resume", help="continue from a RUN/last.pt")
+    p.add_argument("--init", help="start from a checkpoint's model, weights and normalisation "
+                   "(fine-tuning, e.g. the shipped model), with a fresh optimiser and schedule")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
                    help="config overrides, e.g. train.lr=0.02 augment.mode=adversarial")
     p.set_defaults(func=run)
@@ -59,5 +61,8 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides, base=base)
     from graspsel.train.loop import main
 
-    main(config, args.data, out, resume=args.resume, val_data=args.val_data)
+    if args.init is not None and args.resume is not None:
+        raise ValueError("--init: give --resume (continue a run) or --init (start from a "
+                         "checkpoint's weights), not both")
+    main(config, args.data, out, resume=args.resume, val_data=args.val_data, init=args.init)
     return 0

@@ -197,6 +197,17 @@ def model_kwargs(config: Mapping[str, Any]) -> dict[str, Any]:
     return kwargs
 
 
+def model_section(name: str, kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """The config's ``model`` section that rebuilds ``create(name, **kwargs)``."""
+    kw = dict(kwargs)
+    kw.pop("weights_path", None)
+    section = {"name": name, "backbone": kw.pop("backbone", "resnet18"),
+               "num_classes": int(kw.pop("num_classes", 4)),
+               "depth_channels": int(kw.pop("depth_channels", 1)), "weights_path": None}
+    section["kwargs"] = kw
+    return section
+
+
 def param_groups(model: nn.Module, weight_decay: float) -> list[dict[str, Any]]:
     """No weight decay on norm layers and biases (graspsel.models.param_groups)."""
     from graspsel.models import param_groups as groups
@@ -455,7 +466,8 @@ def _log(text: str) -> None:
 
 
 def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
-         resume: str | Path | None = None, val_data: str | Path | None = None) -> nn.Module:
+         resume: str | Path | None = None, val_data: str | Path | None = None,
+         init: str | Path | None = None) -> nn.Module:
     """Train as ``config`` says on ``data``, writing into ``out``; returns the trained model.
 
     Args:
@@ -465,12 +477,21 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
         resume: a last.pt to continue from; its epoch, weights, optimiser, schedule, augmenter,
             teacher and random states are restored, so the run ends as an uninterrupted one.
         val_data: the dataset folder of the validation split (default ``data``).
+        init: a checkpoint to start from (fine-tuning): its model (the ``model`` section is
+            replaced by the checkpoint's), weights and input normalisation, with a fresh
+            optimiser and schedule from epoch 0.
     """
     from graspsel.data.folder import seed_worker
     from graspsel.models import create
     from graspsel.segmenter import NormalizedModel
 
     cfg = {k: dict(v) for k, v in config.items()}
+    if resume is not None and init is not None:
+        raise ValueError("--init: give --resume (continue a run) or --init (start from a "
+                         "checkpoint's weights), not both")
+    start = load_checkpoint(init) if init is not None else None
+    if start is not None:
+        cfg["model"] = model_section(start["model"]["name"], start["model"]["kwargs"])
     t, a, m = cfg["train"], cfg["augment"], cfg["model"]
     out = Path(out)
     procs = Processes(t["device"])
@@ -510,7 +531,7 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
         # Statistics of the untransformed training frames: depth normalisation (new runs)
         # and class frequencies (for class weights).
         weights_kind = cfg["loss"]["class_weights"]
-        need_scan = ckpt is None or isinstance(weights_kind, str)
+        need_scan = (ckpt is None and start is None) or isinstance(weights_kind, str)
         stats = None
         if need_scan:
             from graspsel.data.stats import normalization_from_stats, scan
@@ -521,8 +542,8 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
                 _log(f"statistics of {stats['frames']} training frames in "
                      f"{time.perf_counter() - t0:.1f} s: depth mean {stats['depth_mean']}, "
                      f"std {stats['depth_std']}")
-        if ckpt is not None:
-            normalization = ckpt["normalization"]
+        if ckpt is not None or start is not None:
+            normalization = (ckpt or start)["normalization"]
         else:
             assert stats is not None
             scale = train_set.depth_scale() if hasattr(train_set, "depth_scale") else None
@@ -551,8 +572,11 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
         model = create(m["name"], **kwargs)
         name = getattr(model, "registry_name", m["name"])
         saved_kwargs = dict(getattr(model, "registry_kwargs", kwargs))
-        if ckpt is not None:
-            model.load_state_dict(ckpt["state_dict"])
+        if ckpt is not None or start is not None:
+            # float16 weights (the shipped model) are cast to the model's float32 on copy.
+            model.load_state_dict((ckpt or start)["state_dict"])
+            if start is not None and procs.is_main:
+                _log(f"starting from the weights and normalisation of {init}")
         if t["sync_bn"] and procs.distributed:
             model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
         net = TensorModel(NormalizedModel(model, normalization)).to(device)
