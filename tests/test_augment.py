@@ -412,6 +412,8 @@ def test_ema_teacher_follows_model():
         model.head.weight.add_(1.0)
     teacher.update(model)
     torch.testing.assert_close(teacher.module.head.weight, w0 + 0.5)
+    with pytest.raises(ValueError, match="model"):
+        teacher.update(nn.Conv2d(1, 1, 1))
     warm = EMATeacher(model, decay=0.999)
     assert warm.current_decay() == pytest.approx(0.1)
     state = teacher.state_dict()

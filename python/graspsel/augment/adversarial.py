@@ -129,7 +129,13 @@ class EMATeacher:
         """One EMA step towards ``model``'s current weights."""
         decay = self.current_decay()
         src = _unwrap(model).state_dict()
-        for name, t in self.module.state_dict().items():
+        own = self.module.state_dict()
+        if src.keys() != own.keys():
+            missing = sorted(set(own) - set(src))[:3]
+            extra = sorted(set(src) - set(own))[:3]
+            raise ValueError(f"model: not the model this teacher copies (teacher keys missing "
+                             f"from it: {missing}, unexpected: {extra})")
+        for name, t in own.items():
             s = src[name].detach()
             if t.is_floating_point():
                 t.mul_(decay).add_(s.to(t.dtype), alpha=1.0 - decay)
