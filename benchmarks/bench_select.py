@@ -1,11 +1,11 @@
 """Speed of graspsel.select on 750x750 collar masks against the vectorised NumPy/SciPy baseline.
 
-Prints one JSON object: per shape, the median time of `graspsel.select` (single-threaded and
-with all cores, each in its own process since rayon's pool is fixed at start-up), the median
-of `baselines.numpy_select.select_pixels` measured in the same process, their ratio, and
-whether both chose the same pixels.
+Prints one JSON object: per mask, the median time of `graspsel.select` (single-threaded: the
+core runs no threads) and of `baselines.numpy_select.select_pixels`, both measured in this
+process in the same run, their ratio, whether both chose the same pixels, and the core's
+operation count (`Selection.work`).
 
-    .venv/bin/python benchmarks/bench_select.py [--repeats 50] [--size 750]
+    .venv/bin/python benchmarks/bench_select.py [--repeats 200] [--size 750]
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -27,13 +26,32 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.baselines import numpy_select
 
 
+def add_strays(mask: np.ndarray, count: int, seed: int) -> np.ndarray:
+    """`mask` with exactly `count` stray label pixels (outer or inner) in blobs of 1-4 x 1-4
+    pixels all over the image, painted over background and cloth only, as a trained
+    network's segmentation has them."""
+    rng = np.random.default_rng(seed)
+    out = mask.copy()
+    h, w = mask.shape
+    left = count
+    while left > 0:
+        r, c = rng.integers(0, h - 4), rng.integers(0, w - 4)
+        bh, bw = rng.integers(1, 5, size=2)
+        label = rng.integers(1, 3)
+        block = out[r:r + bh, c:c + bw]
+        free = np.argwhere((block != 1) & (block != 2))[:left]
+        block[free[:, 0], free[:, 1]] = label
+        left -= len(free)
+    return out
+
+
 def shapes(size: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Collar masks of different character at size x size, with Kinect-like depth.
 
     Three synthetic hanging garments (exact labels of `graspsel.synth` scenes), the same first
-    scene with segmentation-like errors (ragged edges, spurious blobs all over the image, which
-    stretch the collar's box to the whole image), and a large drawn ring (a collar filling a
-    third of the image, the box-heavy case).
+    scene with segmentation-like errors (ragged edges, spurious blobs all over the image), and
+    a large drawn ring (a collar filling a third of the image) clean and with 200 and 2000
+    stray label pixels, which stretch the collar's bounding box to the whole image.
     """
     from graspsel.examples import collar_example
     from graspsel.synth import generate_scene
@@ -54,6 +72,9 @@ def shapes(size: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     out["synth_seed0_noisy"] = (mask, depth)
     ring = collar_example((size, size), tilt_deg=12.0)
     out["large_ring"] = (ring.mask, ring.depth)
+    for strays in (200, 2000):
+        out[f"large_ring_{strays}_strays"] = (add_strays(ring.mask, strays, seed=strays),
+                                              ring.depth)
     return out
 
 
@@ -67,17 +88,9 @@ def median_seconds(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def time_graspsel(size: int, repeats: int) -> dict[str, float]:
-    import graspsel
-
-    return {name: median_seconds(lambda m=m, d=d: graspsel.select(m, d), repeats)
-            for name, (m, d) in shapes(size).items()}
-
-
 def thread_scaling(mask: np.ndarray, depth: np.ndarray, calls: int) -> dict[str, float]:
     """Wall time of `calls` selects run one after another and split over one Python thread per
-    core: with the GIL released while the core runs, the threads overlap. Use a collar below
-    the size at which the core itself goes parallel, so only the Python threads overlap."""
+    core: with the GIL released while the core runs, the threads overlap."""
     from concurrent.futures import ThreadPoolExecutor
 
     import graspsel
@@ -98,45 +111,33 @@ def thread_scaling(mask: np.ndarray, depth: np.ndarray, calls: int) -> dict[str,
             "threaded_s": round(threaded, 4), "speedup": round(serial / threaded, 2)}
 
 
-def graspsel_in_subprocess(size: int, repeats: int, threads: int | None) -> dict[str, float]:
-    env = dict(os.environ)
-    if threads is not None:
-        env["RAYON_NUM_THREADS"] = str(threads)
-    code = (f"import json, sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); "
-            f"import bench_select as b; print(json.dumps(b.time_graspsel({size}, {repeats})))")
-    out = subprocess.run([sys.executable, "-c", code], env=env, check=True,
-                         capture_output=True, text=True)
-    return json.loads(out.stdout)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=50)
+    ap.add_argument("--repeats", type=int, default=200)
     ap.add_argument("--baseline-repeats", type=int, default=10)
     ap.add_argument("--size", type=int, default=750)
     args = ap.parse_args()
 
     import graspsel
 
-    single = graspsel_in_subprocess(args.size, args.repeats, threads=1)
-    multi = graspsel_in_subprocess(args.size, args.repeats, threads=None)
     results = {}
-    # Scenes are generated once per process; this one also times the baseline.
     masks = shapes(args.size)
     for name, (mask, depth) in masks.items():
+        ours_s = median_seconds(lambda m=mask, d=depth: graspsel.select(m, d), args.repeats)
         base = median_seconds(lambda m=mask, d=depth: numpy_select.select_pixels(m, d),
                               args.baseline_repeats)
-        ours = [(g.side, *g.pixel) for g in graspsel.select(mask, depth)]
+        report = graspsel.select_report(mask, depth)
+        ours = [(g.side, *g.pixel) for g in report.grasps]
         theirs = [(s, u, v) for s, u, v, _ in numpy_select.select_pixels(mask, depth)]
         results[name] = {
             "outer_pixels": int((mask == 1).sum()),
             "inner_pixels": int((mask == 2).sum()),
-            "graspsel_ms_1_thread": round(single[name] * 1e3, 4),
-            "graspsel_ms_all_cores": round(multi[name] * 1e3, 4),
+            "graspsel_ms": round(ours_s * 1e3, 4),
             "numpy_scipy_ms": round(base * 1e3, 3),
-            "speedup_1_thread": round(base / single[name], 1),
-            "speedup_all_cores": round(base / multi[name], 1),
+            "speedup": round(base / ours_s, 1),
             "same_pixels": ours == theirs,
+            "work_per_collar_pixel": round(
+                report.work["total"] / max(1, report.n_outer + report.n_inner), 2),
         }
     mask, depth = masks["synth_seed0"]
     print(json.dumps({
@@ -146,6 +147,7 @@ def main() -> None:
         "repeats": args.repeats,
         "baseline_repeats": args.baseline_repeats,
         "cpu_count": os.cpu_count(),
+        "load_average_1min": round(os.getloadavg()[0], 2),
         "machine": platform.processor() or platform.machine(),
         "numpy": np.__version__,
         "results": results,

@@ -226,3 +226,92 @@ def test_large_radius_uses_tables_and_still_matches_baseline():
         got = graspsel.flatness_map(scene.mask, radius=radius)
         want = numpy_select.flatness_map(scene.mask, radius=radius)
         np.testing.assert_allclose(got, want, atol=1e-9, equal_nan=True)
+
+
+def with_strays(mask: np.ndarray, count: int, seed: int) -> np.ndarray:
+    """`mask` with stray blobs of both classes all over the image."""
+    rng = np.random.default_rng(seed)
+    out = mask.copy()
+    h, w = mask.shape
+    for _ in range(count):
+        r, c = rng.integers(0, h - 3), rng.integers(0, w - 3)
+        out[r:r + rng.integers(1, 4), c:c + rng.integers(1, 4)] = rng.integers(1, 3)
+    return out
+
+
+@pytest.mark.parametrize("strays", [0, 30, 300])
+def test_masks_with_stray_blobs_match_the_baseline(strays):
+    # Strays far from every inner pixel take the nearest-pixel step's second try and its
+    # coarse grid; the answers must stay exact.
+    scene = collar_example((240, 320))
+    mask = with_strays(scene.mask, strays, seed=strays)
+    got = graspsel.select(mask, scene.depth)
+    want = numpy_select.select_pixels(mask, scene.depth)
+    assert [(g.side, *g.pixel) for g in got] == [(s, u, v) for s, u, v, _ in want]
+    for flatness in ("paper", "circular"):
+        np.testing.assert_allclose(graspsel.flatness_map(mask, flatness=flatness),
+                                   numpy_select.flatness_map(mask, flatness=flatness),
+                                   atol=1e-9, equal_nan=True)
+
+
+def test_grasp_at_rebuilds_selects_grasps():
+    scene = collar_example((120, 160))
+    t = graspsel.default_T_base_camera()
+    for g in graspsel.select(scene.mask, scene.depth, camera=scene.camera, T_base_camera=t):
+        at = graspsel.grasp_at(scene.depth, *g.pixel, np.array(g.direction) * 2.5,
+                               camera=scene.camera, T_base_camera=t, side=g.side)
+        assert at.to_dict()["flatness"] is None and np.isnan(at.flatness)
+        assert (at.side, at.pixel, at.depth) == (g.side, g.pixel, g.depth)
+        for key in ("direction", "point_camera", "point_base", "approach", "pose",
+                    "quaternion"):
+            np.testing.assert_allclose(getattr(at, key), getattr(g, key), atol=1e-12,
+                                       err_msg=key)
+    # Without a camera: no pose; millimetres by default, metres for float depth.
+    u, v = 80, 40
+    mm = np.full((120, 160), 750, np.uint16)
+    assert graspsel.grasp_at(mm, u, v, (0.0, -1.0)).depth == pytest.approx(0.75)
+    assert graspsel.grasp_at(mm, u, v, (0.0, -1.0), depth_scale=0.0001).depth == pytest.approx(
+        0.075)
+    metres = mm.astype(np.float32) / 1000
+    g = graspsel.grasp_at(metres, u, v, (0.0, -1.0), side="right")
+    assert g.depth == pytest.approx(0.75) and g.pose is None and g.side == "right"
+    assert g.direction == (0.0, -1.0)
+
+
+def test_grasp_at_searches_for_depth_only_within_its_radius():
+    depth = np.full((50, 60), 800, np.uint16)
+    depth[20:31, 25:36] = 0  # an 11x11 hole centred on (30, 25)
+    assert graspsel.grasp_at(depth, 30, 25, (1.0, 0.0)) is None
+    assert graspsel.grasp_at(depth, 30, 25, (1.0, 0.0), search_radius=5) is None
+    depth[19, 30] = 600  # 6 above
+    depth[25, 24] = 900  # 6 left: same distance, larger row, so the one above wins
+    g = graspsel.grasp_at(depth, 30, 25, (1.0, 0.0), search_radius=6)
+    assert g.depth == pytest.approx(0.6) and g.pixel == (30, 25)
+    depth[19, 30] = 0
+    assert graspsel.grasp_at(depth, 30, 25, (1.0, 0.0), search_radius=6).depth == pytest.approx(
+        0.9)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "exc", "arg"),
+    [
+        ({"u": 60}, graspsel.InputError, "u"),
+        ({"v": -1}, graspsel.InputError, "v"),
+        ({"u": 1.5}, TypeError, "u"),
+        ({"direction": (0.0, 0.0)}, graspsel.InputError, "direction"),
+        ({"direction": (1.0, 0.0, 0.0)}, graspsel.InputError, "direction"),
+        ({"direction": "up"}, TypeError, "direction"),
+        ({"side": "middle"}, graspsel.InputError, "side"),
+        ({"search_radius": -1}, graspsel.InputError, "search_radius"),
+        ({"depth_scale": 0.0}, graspsel.InputError, "depth_scale"),
+        ({"T_base_camera": np.eye(4)}, graspsel.InputError, "camera"),
+        ({"radius": 3}, TypeError, "radius"),
+    ],
+)
+def test_grasp_at_names_bad_arguments(kwargs, exc, arg):
+    call = {"depth": np.full((50, 60), 800, np.uint16), "u": 10, "v": 10,
+            "direction": (1.0, 0.0)}
+    call.update(kwargs)
+    with pytest.raises(exc, match=arg):
+        graspsel.grasp_at(call.pop("depth"), call.pop("u"), call.pop("v"), call.pop("direction"),
+                          **call)
