@@ -3,7 +3,7 @@ for RGB, depth and label, and the losses of the augmenter's objective.
 
 Nothing here owns parameters or draws random numbers: the augmenter networks produce the
 parameters (scale, shift, affine matrices) and these functions apply them, so that the same
-geometric parameters transform RGB, depth and label together (STYLE practice 9).
+geometric parameters transform RGB, depth and label together.
 """
 
 from __future__ import annotations
