@@ -216,6 +216,23 @@ def test_select_camera_file_of_another_image_size(scene_files, capsys):
     assert "is for 640x480 images, the mask is 80x60" in capsys.readouterr().err
 
 
+@pytest.mark.filterwarnings("default")
+def test_warnings_are_one_line_too(scene_files, capsys):
+    # A transform as tf2_echo prints it, rounded to 3 decimals: used, with a warning.
+    c, s = np.cos(np.pi / 5), np.sin(np.pi / 5)
+    T = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]]) @ np.array(
+        [[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1]])
+    cam = json.loads((scene_files / "cam.json").read_text())
+    (scene_files / "cam.json").write_text(json.dumps({**cam, "T_base_camera":
+                                                      np.round(T, 3).tolist()}))
+    rc = _select(scene_files, "--camera", str(scene_files / "cam.json"))
+    assert rc == 0
+    err = capsys.readouterr().err.splitlines()
+    warned = [line for line in err if "warning" in line]
+    assert len(warned) == 1, err
+    assert warned[0].startswith("graspsel select: warning: T_base_camera: ")
+
+
 def test_cli_errors_are_one_line_in_a_real_process(scene_files):
     proc = subprocess.run([sys.executable, "-m", "graspsel.cli", "select", "--mask",
                            str(scene_files / "nothing.png"), "--depth", "d.png"],
