@@ -19,7 +19,6 @@ _COMMANDS = {
     "select": "graspsel.commands.select",
     "demo": "graspsel.commands.demo",
     "grasp": "graspsel.commands.grasp",
-    "grasp": "graspsel.commands.grasp",
     "synth": "graspsel.synth.cli",
     "trial": "graspsel.sim.cli",
     "export": "graspsel.export",
