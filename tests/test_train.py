@@ -255,3 +255,17 @@ def test_init_fine_tunes_from_a_float16_checkpoint(data, tmp_path):
     assert cli(["train", "--config", str(TINY), "--data", str(data), "--out",
                 str(tmp_path / "c"), "--init", str(tmp_path / "ship.pt"), "--resume",
                 str(out / "last.pt")]) == 2
+
+
+def test_rgb_only_model_trains_without_depth_folder(tmp_path):
+    import shutil
+
+    data = write_tiny_dataset(tmp_path / "d", n_train=2, n_test=1)
+    shutil.rmtree(data / "depth")
+    model = train_tiny(data, tmp_path / "run", "model.name=deeplabv3plus_rgb",
+                       "data.modality=none", "train.epochs=1", "loss.class_weights=null",
+                       "augment.grid_every=0")
+    assert not model.uses_depth
+    assert load_checkpoint(tmp_path / "run" / "best.pt")["normalization"]["depth_mean"] == [0.0]
+    with pytest.raises(ValueError, match=r"data\.modality"):
+        train_tiny(data, tmp_path / "run2", "data.modality=none", "train.epochs=1")

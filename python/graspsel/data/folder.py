@@ -24,6 +24,7 @@ from graspsel.labels import IGNORE_INDEX
 
 Sample = dict[str, Any]
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
+MODALITIES = ("depth", "hha", "none")
 
 
 def _imread(path: Path, flags: int) -> np.ndarray:
@@ -105,7 +106,9 @@ def read_frame(root: str | Path, name: str, *, modality: str = "depth") -> tuple
         root: the dataset folder.
         name: the frame name.
         modality: ``"depth"`` reads depth/NAME.png scaled by the meta's depth_scale;
-            ``"hha"`` reads an 8-bit 3-channel hha/NAME.png as HHA in 0..1.
+            ``"hha"`` reads an 8-bit 3-channel hha/NAME.png as HHA in 0..1; ``"none"`` reads
+            no depth and gives an all-hole depth (for RGB-only models on datasets without
+            depth/).
     """
     cv2 = require("cv2")
     root = Path(root)
@@ -122,8 +125,10 @@ def read_frame(root: str | Path, name: str, *, modality: str = "depth") -> tuple
         path = root / "hha" / f"{name}.png"
         raw = _imread(path, cv2.IMREAD_COLOR)
         depth = raw[..., ::-1].astype(np.float32) / np.float32(255.0)
+    elif modality == "none":
+        depth = np.zeros(rgb.shape[:2], np.float32)
     else:
-        raise ValueError(f"modality must be 'depth' or 'hha', got {modality!r}")
+        raise ValueError(f"modality must be one of {MODALITIES}, got {modality!r}")
     label = _read_label(root / "label" / f"{name}.png")
     size = rgb.shape[:2]
     if depth.shape[:2] != size or label.shape != size:
@@ -179,7 +184,7 @@ class FolderDataset(_dataset_base()):  # type: ignore[misc]
         transform: a callable ``t(sample, rng) -> sample`` (graspsel.data.transforms).
         seed: seed of the augmentation generators.
         names: frame names to use instead of a split file.
-        modality: ``"depth"`` or ``"hha"`` (see :func:`read_frame`).
+        modality: ``"depth"``, ``"hha"`` or ``"none"`` (see :func:`read_frame`).
         num_classes: if given, a label other than 0..num_classes-1 and 255 is an error.
     """
 
@@ -197,15 +202,15 @@ class FolderDataset(_dataset_base()):  # type: ignore[misc]
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"data: {self.root} is not a folder")
-        if modality not in ("depth", "hha"):
-            raise ValueError(f"modality must be 'depth' or 'hha', got {modality!r}")
+        if modality not in MODALITIES:
+            raise ValueError(f"modality must be one of {MODALITIES}, got {modality!r}")
         self.names = list(names) if names is not None else read_split(self.root, split)
         self.split = split
         self.transform = transform
         self.seed = int(seed)
         self.epoch = 0
         self.modality = modality
-        self.depth_channels = 1 if modality == "depth" else 3
+        self.depth_channels = 3 if modality == "hha" else 1
         self.num_classes = num_classes
 
     def __len__(self) -> int:

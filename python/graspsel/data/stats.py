@@ -46,7 +46,8 @@ def iter_samples(data: Any, max_frames: int | None = None) -> Iterator[Sample]:
         yield sample
 
 
-def scan(data: Any, num_classes: int, *, max_frames: int | None = None) -> dict[str, Any]:
+def scan(data: Any, num_classes: int, *, max_frames: int | None = None,
+         depth: bool = True) -> dict[str, Any]:
     """One pass over ``data``: per-channel mean and std of valid depth (a pixel that is 0 in
     every channel, or non-finite in any, is a hole and left out), class pixel counts (ignore
     pixels left out) and the frame count.
@@ -55,6 +56,7 @@ def scan(data: Any, num_classes: int, *, max_frames: int | None = None) -> dict[
         data: a dataset or an iterable of samples (see :func:`iter_samples`).
         num_classes: number of classes to count.
         max_frames: as for :func:`iter_samples`.
+        depth: False for data without depth: depth statistics are then 0 and 1.
     """
     total: np.ndarray | None = None
     total_sq: np.ndarray | None = None
@@ -62,14 +64,14 @@ def scan(data: Any, num_classes: int, *, max_frames: int | None = None) -> dict[
     counts = np.zeros(num_classes, dtype=np.int64)
     frames = 0
     for sample in iter_samples(data, max_frames):
-        depth = _as_numpy(sample["depth"]).astype(np.float64)
-        if depth.ndim == 2:
-            depth = depth[..., None]
-        ok = np.all(np.isfinite(depth), axis=-1) & np.any(depth != 0, axis=-1)
-        d = depth[ok]
+        image = _as_numpy(sample["depth"]).astype(np.float64)
+        if image.ndim == 2:
+            image = image[..., None]
+        ok = np.all(np.isfinite(image), axis=-1) & np.any(image != 0, axis=-1)
+        d = image[ok]
         if total is None:
-            total = np.zeros(depth.shape[-1])
-            total_sq = np.zeros(depth.shape[-1])
+            total = np.zeros(image.shape[-1])
+            total_sq = np.zeros(image.shape[-1])
         if d.shape[-1] != total.shape[0]:
             raise ValueError("data: frames have different numbers of depth channels")
         total += d.sum(axis=0)
@@ -84,6 +86,9 @@ def scan(data: Any, num_classes: int, *, max_frames: int | None = None) -> dict[
         frames += 1
     if frames == 0 or total is None or total_sq is None:
         raise ValueError("data: no frames to compute statistics from")
+    if not depth:
+        return {"depth_mean": [0.0] * total.size, "depth_std": [1.0] * total.size,
+                "class_counts": counts, "frames": frames, "valid_depth_pixels": 0}
     if valid == 0:
         raise ValueError("data: no valid depth pixel in the frames")
     mean = total / valid

@@ -42,7 +42,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
     },
     "data": {
         "format": Key(str, "folder", choices=DATA_FORMATS),
-        "modality": Key(str, "depth", choices=("depth", "hha")),
+        "modality": Key(str, "depth", choices=("depth", "hha", "none"),
+                        help="none: no depth/ folder, for the RGB-only model"),
         "train_split": Key(str, "train"),
         "val_split": Key(str, "test"),
         "resize": Key(list, None, nullable=True, help="[h, w] every frame is resized to first"),

@@ -537,7 +537,8 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
             from graspsel.data.stats import normalization_from_stats, scan
 
             t0 = time.perf_counter()
-            stats = scan(train_set, num_classes, max_frames=cfg["data"]["stats_frames"])
+            stats = scan(train_set, num_classes, max_frames=cfg["data"]["stats_frames"],
+                         depth=cfg["data"]["modality"] != "none")
             if procs.is_main:
                 _log(f"statistics of {stats['frames']} training frames in "
                      f"{time.perf_counter() - t0:.1f} s: depth mean {stats['depth_mean']}, "
@@ -572,6 +573,9 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
         model = create(m["name"], **kwargs)
         name = getattr(model, "registry_name", m["name"])
         saved_kwargs = dict(getattr(model, "registry_kwargs", kwargs))
+        if cfg["data"]["modality"] == "none" and getattr(model, "uses_depth", True):
+            raise ValueError(f"config: data.modality: 'none' gives no depth, but model "
+                             f"{name!r} takes depth (use deeplabv3plus_rgb)")
         if ckpt is not None or start is not None:
             # float16 weights (the shipped model) are cast to the model's float32 on copy.
             model.load_state_dict((ckpt or start)["state_dict"])
