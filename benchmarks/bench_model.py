@@ -10,6 +10,11 @@ from other processes on the machine hits every model alike; the reported latency
 median over rounds. The FCF overhead is reported twice: as the difference of whole-model
 latencies (BiFCNet minus stacking, over BiFCNet), and from the fusion modules alone, run on
 the real stage feature shapes, which is far less noisy on a shared CPU.
+
+``--decoder-channels`` / ``--decoder-stride`` build every model with those decoder options.
+``--shipped`` times the model that ships (``Segmenter.default()``, end to end from uint8 RGB
+and uint16 depth to the mask) against BiFCNet-ResNet-18 with the default decoder, interleaved
+in the same rounds, and reports its file size and the latency ratio.
 """
 
 from __future__ import annotations
@@ -67,6 +72,13 @@ def parse_args(argv: List[str] | None = None) -> argparse.Namespace:
         help="untimed rounds first (default 1 on CPU, 10 on GPU, where cuDNN autotunes)",
     )
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    parser.add_argument("--decoder-channels", type=int, default=256)
+    parser.add_argument("--decoder-stride", type=int, default=4, choices=[4, 2])
+    parser.add_argument(
+        "--shipped",
+        action="store_true",
+        help="time Segmenter.default() against BiFCNet-ResNet-18 instead of the variants",
+    )
     parser.add_argument(
         "--channels-last",
         action="store_true",
@@ -127,7 +139,12 @@ def bench_backbone(args: argparse.Namespace, backbone: str, device: torch.device
     built: Dict[str, nn.Module] = {}
     for name in args.models:
         torch.manual_seed(0)
-        model = models.create(name, backbone=backbone).to(device, dtype, memory_format=fmt)
+        model = models.create(
+            name,
+            backbone=backbone,
+            decoder_channels=args.decoder_channels,
+            decoder_stride=args.decoder_stride,
+        ).to(device, dtype, memory_format=fmt)
         built[name] = model.eval()
     params = {name: sum(p.numel() for p in m.parameters()) for name, m in built.items()}
     with torch.inference_mode():
@@ -179,6 +196,49 @@ def bench_backbone(args: argparse.Namespace, backbone: str, device: torch.device
     return report
 
 
+def bench_shipped(args: argparse.Namespace, device: torch.device) -> Dict:
+    """The shipped model end to end (``Segmenter.predict``) against BiFCNet-ResNet-18."""
+    import numpy as np
+
+    from graspsel.segmenter import Segmenter, default_weights_path
+
+    h, w = args.size
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
+    depth = rng.integers(500, 2500, size=(h, w)).astype(np.uint16)
+    shipped = Segmenter.default(device=device)
+    torch.manual_seed(0)
+    baseline = models.create("bifcnet", backbone="resnet18").to(device).eval()
+    rgb_t = torch.randn(1, 3, h, w, device=device)
+    depth_t = torch.randn(1, 1, h, w, device=device)
+
+    def run_baseline() -> None:
+        with torch.inference_mode():
+            baseline(rgb_t, depth_t)
+
+    calls = {
+        "shipped_predict": lambda: shipped.predict(rgb, depth, depth_scale=0.001),
+        "bifcnet_resnet18_forward": run_baseline,
+    }
+    times = interleaved(calls, device, args.repeats, args.warmup)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    net = shipped.module.model
+    path = default_weights_path()
+    return {
+        "checkpoint": path.name,
+        "file_bytes": path.stat().st_size,
+        "model": getattr(net, "registry_name", type(net).__name__),
+        "kwargs": getattr(net, "registry_kwargs", None),
+        "params": sum(p.numel() for p in net.parameters()),
+        "baseline_params": sum(p.numel() for p in baseline.parameters()),
+        "latency_ms_median": {k: round(1e3 * v, 2) for k, v in med.items()},
+        "latency_ms_min": {k: round(1e3 * min(v), 2) for k, v in times.items()},
+        "ratio_shipped_over_baseline": round(
+            med["shipped_predict"] / med["bifcnet_resnet18_forward"], 4
+        ),
+    }
+
+
 def main(argv: List[str] | None = None) -> int:
     args = parse_args(argv)
     device = torch.device(args.device)
@@ -196,6 +256,22 @@ def main(argv: List[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     # Other processes on the machine inflate CPU timings; record how busy it was.
     load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    if args.shipped:
+        out_shipped = {
+            "benchmark": "bench_model --shipped",
+            "load_average_1min_before": load_before,
+            "device": str(device),
+            "device_name": (
+                torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name()
+            ),
+            "cpu_threads": torch.get_num_threads(),
+            "torch": torch.__version__,
+            "size_hw": list(args.size),
+            "repeats": args.repeats,
+            "result": bench_shipped(args, device),
+        }
+        print(json.dumps(out_shipped, indent=2))
+        return 0
     results = [bench_backbone(args, b, device) for b in args.backbone]
     overheads = [
         r["bifcnet_vs_stacking"]["overhead_pct_of_forward_fusion_modules"]
