@@ -156,17 +156,21 @@ def test_wheel_works_in_a_fresh_venv_without_rust_or_torch(wheel, tmp_path):
 
 
 def _oldest_python() -> str | None:
-    """An interpreter of the oldest Python pyproject.toml claims, if one is installed."""
+    """An interpreter of the oldest Python pyproject.toml claims, if one is installed and runs
+    (a pyenv shim for a version that is not selected does not)."""
     spec = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["requires-python"]
     assert spec.startswith(">=3."), spec
     version = spec[2:]
-    found = shutil.which(f"python{version}")
-    if found:
-        return found
     pyenv = os.environ.get("PYENV_ROOT", os.path.expanduser("~/.pyenv"))
-    hits = sorted(glob.glob(os.path.join(pyenv, "versions", f"{version}.*", "bin",
-                                         f"python{version}")))
-    return hits[-1] if hits else None
+    candidates = sorted(glob.glob(os.path.join(pyenv, "versions", f"{version}.*", "bin",
+                                               f"python{version}")), reverse=True)
+    candidates += [p for p in [shutil.which(f"python{version}")] if p]
+    for python in candidates:
+        probe = subprocess.run([python, "-c", "import sys; print('%d.%d' % sys.version_info[:2])"],
+                               capture_output=True, text=True, timeout=60)
+        if probe.returncode == 0 and probe.stdout.strip() == version:
+            return python
+    return None
 
 
 def test_numpy_only_api_on_the_oldest_supported_python(wheel, tmp_path):
