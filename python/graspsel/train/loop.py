@@ -47,7 +47,7 @@ class Processes:
         elif device == "cuda" and self.world > 1:
             device = f"cuda:{self.local_rank}"
         self.device = torch.device(device)
-        if self.device.type == "cuda":
+        if self.device.type == "cuda" and self.device.index is not None:
             torch.cuda.set_device(self.device)
         self.owns_group = False
         if self.world > 1 and not dist.is_initialized():
