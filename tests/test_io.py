@@ -367,3 +367,37 @@ def test_dumps_is_strict_json_with_numpy_values():
             dumps({"x": bad})
     # What was written parses with a strict reader (no NaN/Infinity tokens).
     json.loads(dumps({"v": 1e308}), parse_constant=lambda c: pytest.fail(c))
+
+
+def test_every_writer_gives_files_the_umask_mode(tmp_path, umask):
+    """The writers that go through atomic_write: dataset files, results, pictures,
+    checkpoints. (mkstemp alone would make them all 0600.)"""
+    pytest.importorskip("scipy")
+    pytest.importorskip("cv2")
+    torch = pytest.importorskip("torch")
+    from graspsel.checkpoint import default_normalization, save_checkpoint
+    from graspsel.cli import main
+
+    umask(0o027)
+    data = tmp_path / "data"
+    assert main(["synth", "--out", str(data), "--count", "1", "--size", "32", "48",
+                 "--drape-steps", "2", "--no-progress"]) == 0
+    written = [p for p in data.rglob("*") if p.is_file()]
+    assert {p.relative_to(data).parts[0] for p in written} >= {"rgb", "depth", "label", "meta",
+                                                              "train.txt", "test.txt",
+                                                              "dataset.json"}
+    assert {str(p.relative_to(data)): _mode(p) for p in written} == \
+        {str(p.relative_to(data)): 0o640 for p in written}
+    out, overlay = tmp_path / "g.json", tmp_path / "o.png"
+    assert main(["select", "--mask", str(data / "label" / "000000.png"), "--depth",
+                 str(data / "depth" / "000000.png"), "--out", str(out), "--overlay",
+                 str(overlay)]) == 0
+    assert (_mode(out), _mode(overlay)) == (0o640, 0o640)
+    ckpt = tmp_path / "m.pt"
+    save_checkpoint(ckpt, model_name="bifcnet", model_kwargs={},
+                    state_dict={"w": torch.zeros(2)}, normalization=default_normalization())
+    assert _mode(ckpt) == 0o640
+    ckpt.chmod(0o600)
+    save_checkpoint(ckpt, model_name="bifcnet", model_kwargs={},
+                    state_dict={"w": torch.ones(2)}, normalization=default_normalization())
+    assert _mode(ckpt) == 0o600
