@@ -141,6 +141,19 @@ def test_an_empty_result_says_why(tmp_path, capsys):
                "--outer-label", "7", "--inner-label", "8"])
     assert "no outer-edge pixels (label 7) and no inner-edge pixels (label 8)" in \
         capsys.readouterr().err
+    # Outer edge on the left only: the right side has none.
+    one_side = scene.mask.copy()
+    u = np.arange(scene.mask.shape[1])[None, :]
+    outer_u = np.nonzero(scene.mask == 1)[1]
+    one_side[(scene.mask == 1) & (u > np.percentile(outer_u, 30))] = 3
+    np.save(tmp_path / "m.npy", one_side)
+    np.save(tmp_path / "d.npy", scene.depth)
+    assert main(["select", "--mask", str(tmp_path / "m.npy"), "--depth",
+                 str(tmp_path / "d.npy")]) == 0
+    captured = capsys.readouterr()
+    assert [g["side"] for g in strict_json(captured.out)["grasps"]] == ["left"]
+    assert "no grasp: right side: no outer-edge pixels on that side of the collar's centre" in \
+        captured.err
     # Every candidate without depth: say so, with the depth range that was seen.
     np.save(tmp_path / "m.npy", scene.mask)
     holes = scene.depth.copy()

@@ -46,6 +46,11 @@ def _values(a: np.ndarray, limit: int = 12) -> str:
     return shown + (f", ... ({len(found)} values)" if len(found) > limit else "")
 
 
+def _outer_on_side(mask: np.ndarray, outer_label: int, centre: Any, side: str) -> int:
+    u = np.nonzero(mask == outer_label)[1]
+    return int((u < centre[0]).sum() if side == "left" else (u >= centre[0]).sum())
+
+
 def why_empty(report: Selection, mask: np.ndarray, depth: np.ndarray, *, outer_label: int = 1,
               inner_label: int = 2, radius: int = 3,
               min_neighbours: int | None = None) -> list[str]:
@@ -83,6 +88,9 @@ def why_empty(report: Selection, mask: np.ndarray, depth: np.ndarray, *, outer_l
                     if valid.size else "none: every depth pixel is 0 or NaN")
             reasons.append(f"{side} side: every one of its {skipped} candidate(s) lacked depth "
                            f"at its 4 neighbours; valid depth values seen: {seen}")
+        elif _outer_on_side(mask, outer_label, report.centre, side) == 0:
+            reasons.append(f"{side} side: no outer-edge pixels on that side of the collar's "
+                           f"centre (u = {report.centre[0]:.1f})")
         else:
             need = 2 * radius if min_neighbours is None else min_neighbours
             reasons.append(f"{side} side: no outer-edge pixel there has {need} other outer "
