@@ -4,12 +4,14 @@ printed as JSON.
 Default: this machine's CPU, one thread, two cases: "tiny" (a small conv net, 2x3x32x32) and
 "240x320" (bifcnet-resnet18, batch 4). Each timed round runs, in turn, a plain model step
 (forward, backward, SGD step on the un-augmented batch), the augmented model step
-(``aug.model_step`` + backward + SGD step), ``aug.augmenter_step`` and ``teacher.update``; the
-reported times are medians over rounds, and the ratio is (augmented step + augmenter step +
-teacher update) over the plain step, all measured in the same run.
+(``aug.model_step`` + backward + SGD step), ``aug.augmenter_step`` and ``teacher.update``, and
+for the breakdown a forward without grad and a forward + backward to the input with frozen
+parameters; the reported times are medians over rounds, and the ratio is (augmented step +
+augmenter step + teacher update) over the plain step, all measured in the same run.
 
     python benchmarks/bench_augment.py                  # both cases
     python benchmarks/bench_augment.py --cases tiny     # seconds
+    python benchmarks/bench_augment.py --cases 120x160 --batch 2 --repeats 3
     python benchmarks/bench_augment.py --device cuda --cases 240x320 --repeats 20
 
 ``step_costs`` is importable for other benchmarks (benchmarks/bench_train.py).
@@ -30,10 +32,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from graspsel.augment import AdversarialAugmenter, EMATeacher
+from graspsel.augment import AdversarialAugmenter, EMATeacher, frozen
 from graspsel.labels import IGNORE_INDEX
 
-CASES = ("tiny", "240x320")
+CASES = ("tiny", "240x320")  # any HxW works too, e.g. 120x160
 
 
 def cpu_name() -> str:
@@ -82,8 +84,10 @@ def step_costs(
 
     Returns:
         Median milliseconds of ``plain_step``, ``model_step`` (augmented), ``augmenter_step``,
-        ``teacher_update``; ``augmented_total_ms``, ``added_ms`` and ``ratio``
-        (augmented total over plain step); ``repeats``.
+        ``teacher_update``, and for the breakdown ``forward`` (no grad) and
+        ``forward_input_backward`` (forward, then backward to the input with frozen
+        parameters: what each term of the augmenter step costs); ``augmented_total_ms``,
+        ``added_ms`` and ``ratio`` (augmented total over plain step); ``repeats``.
     """
     device = rgb.device
     model.train()
@@ -108,8 +112,18 @@ def step_costs(
     def ema() -> None:
         teacher.update(model)
 
+    def forward() -> None:
+        with torch.no_grad():
+            model(rgb, depth)
+
+    def input_backward() -> None:
+        # What each of the augmenter step's two terms costs: forward, backward to the input.
+        x = rgb.clone().requires_grad_(True)
+        with frozen(model):
+            torch.autograd.grad(loss_fn(model(x, depth), label), x)
+
     parts = {"plain_step": plain, "model_step": augmented, "augmenter_step": adversary,
-             "teacher_update": ema}
+             "teacher_update": ema, "forward": forward, "forward_input_backward": input_backward}
     times: Dict[str, List[float]] = {k: [] for k in parts}
     for r in range(warmup + repeats):
         for name, fn in parts.items():
@@ -152,7 +166,12 @@ def _case(name: str, args: argparse.Namespace, device: torch.device) -> Dict[str
     else:
         from graspsel import models
 
-        n, (h, w) = args.batch, (int(s) for s in name.split("x"))
+        try:
+            h, w = (int(s) for s in name.split("x"))
+        except ValueError:
+            raise SystemExit(f"bench_augment: error: --cases: {name!r} is not 'tiny' or HxW") \
+                from None
+        n = args.batch
         model = models.create(args.model, backbone=args.backbone, num_classes=4,
                               depth_channels=1)
         desc = f"{args.model}-{args.backbone}"
@@ -170,10 +189,11 @@ def _case(name: str, args: argparse.Namespace, device: torch.device) -> Dict[str
 def main(argv: List[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    parser.add_argument("--cases", nargs="+", default=list(CASES),
+                        help="'tiny' and/or HxW sizes for the model (default: tiny 240x320)")
     parser.add_argument("--model", default="bifcnet")
     parser.add_argument("--backbone", default="resnet18")
-    parser.add_argument("--batch", type=int, default=4, help="batch of the 240x320 case")
+    parser.add_argument("--batch", type=int, default=4, help="batch of the HxW cases")
     parser.add_argument("--repeats", type=int, default=None,
                         help="timed rounds (default 10 tiny, 3 at 240x320)")
     parser.add_argument("--warmup", type=int, default=1)
