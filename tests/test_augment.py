@@ -354,19 +354,29 @@ def _ddp_worker(rank: int, world: int, port: int, out: str) -> None:
                             world_size=world)
     try:
         torch.manual_seed(rank)  # different initialisations: rank 0's must win
-        model = TinyNet()
+        model = nn.parallel.DistributedDataParallel(TinyNet())
+        teacher = EMATeacher(model)
+        opt = torch.optim.SGD(model.parameters(), lr=0.1)
         aug = AdversarialAugmenter(generator=rank)
         rgb, depth, label = batch(2, seed=rank)  # different data per rank
+        # The trainer's alternation with a DDP model: the augmenter step must not leave DDP
+        # expecting a backward (the next model step would fail).
         for _ in range(2):
-            aug.augmenter_step(model, EMATeacher(model), rgb, depth, label, ce)
-        torch.save(aug.state_dict(), f"{out}/rank{rank}.pt")
+            opt.zero_grad()
+            aug.model_step(model, rgb, depth, label, ce).backward()
+            opt.step()
+            teacher.update(model)
+            aug.augmenter_step(model, teacher, rgb, depth, label, ce)
+        torch.save({"aug": aug.state_dict(), "model": model.module.state_dict()},
+                   f"{out}/rank{rank}.pt")
     finally:
         dist.destroy_process_group()
 
 
 def test_distributed_augmenters_stay_identical(tmp_path):
-    """Two gloo processes with different initialisations and data end with the same augmenter
-    (parameters broadcast from rank 0, gradients averaged)."""
+    """Two gloo processes with different initialisations and data, alternating model and
+    augmenter steps on a DDP model, end with the same augmenter (parameters broadcast from
+    rank 0, gradients averaged)."""
     import socket
 
     import torch.multiprocessing as mp
@@ -382,8 +392,13 @@ def test_distributed_augmenters_stay_identical(tmp_path):
                            start_method="fork")
     s0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
     s1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
-    assert all(torch.equal(s0[k], s1[k]) for k in s0)
-    assert any(s0[k].abs().sum() > 0 for k in ("geometric.out.weight", "color.noise_out.weight"))
+    assert all(torch.equal(s0["aug"][k], s1["aug"][k]) for k in s0["aug"])
+    assert any(s0["aug"][k].abs().sum() > 0
+               for k in ("geometric.out.weight", "color.noise_out.weight"))
+    # DDP kept the models' weights equal; BatchNorm buffers are DDP's to broadcast.
+    for k, v in s0["model"].items():
+        if "running" not in k and "num_batches" not in k:
+            assert torch.allclose(v, s1["model"][k]), k
 
 
 def test_steps_run_under_autocast():
