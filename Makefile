@@ -53,6 +53,8 @@ lint: $(TEST_DEPS)
 	.venv/bin/ruff check python tests benchmarks tools $(wildcard training)
 
 check-nextest:
+	@command -v cargo >/dev/null || { \
+	  echo "make: no cargo on PATH; install a Rust toolchain (1.85+, e.g. with rustup)" >&2; exit 1; }
 	@cargo nextest --version >/dev/null 2>&1 || { \
 	  echo "make: the Rust tests run with cargo-nextest, which is not installed;" \
 	       "get it with: cargo install cargo-nextest --locked" >&2; exit 1; }
