@@ -164,6 +164,8 @@ def test_read_array_paths_and_channels(tmp_path, monkeypatch):
         read_array(tmp_path / "nope.png", "--depth")
     with pytest.raises(IsADirectoryError, match=r"^--depth: .*: is a directory"):
         read_array(tmp_path, "--depth")
+    with pytest.raises(ValueError, match=r"^--depth: /dev/zero: is not a regular file$"):
+        read_array("/dev/zero", "--depth")
     (tmp_path / "x.npy").write_bytes(b"\x93NUMPY garbage")
     with pytest.raises(ValueError, match=r"^--mask: .*x\.npy: not a readable \.npy"):
         read_array(tmp_path / "x.npy", "--mask")

@@ -41,6 +41,10 @@ def _read_bytes(path: str | Path, arg: str) -> bytes:
     """The file's bytes, or an OSError whose message names the argument and the path."""
     path = Path(path)
     try:
+        mode = path.stat().st_mode
+        # A device (/dev/zero) would be read forever; a pipe (/dev/stdin) is fine.
+        if not (stat.S_ISREG(mode) or stat.S_ISFIFO(mode) or stat.S_ISDIR(mode)):
+            raise ValueError(f"{arg}: {path}: is not a regular file")
         return path.read_bytes()
     except FileNotFoundError:
         raise FileNotFoundError(f"{arg}: {path}: no such file") from None
