@@ -73,14 +73,19 @@ fn fixed_point_shift(radius: usize, h: usize, w: usize) -> i32 {
     (62 - bits).min(56)
 }
 
-/// The five window sums of every outer pixel, in the order of `collar.outer`, for the window
-/// of half-width `radius`. Sums wrap on overflow; each is exact whenever the true sum fits in
-/// an `i64`, which [`fixed_point_shift`] guarantees.
-fn window_sums(collar: &Collar, values: &[Sums], radius: usize, work: &mut Work) -> Vec<Sums> {
+/// Calls `emit(k, sums)` with the five window sums of every outer pixel k, in the order of
+/// `collar.outer`, for the window of half-width `radius`. Sums wrap on overflow; each is
+/// exact whenever the true sum fits in an `i64`, which [`fixed_point_shift`] guarantees.
+fn window_sums(
+    collar: &Collar,
+    values: &[Sums],
+    radius: usize,
+    work: &mut Work,
+    mut emit: impl FnMut(usize, &Sums),
+) {
     let rows = collar.outer_rows();
-    let mut out = vec![[0i64; PLANES]; collar.n_outer];
     let Some(c_min) = collar.outer.iter().map(|p| p.1 as usize).min() else {
-        return out;
+        return;
     };
     let c_max = collar
         .outer
@@ -135,10 +140,9 @@ fn window_sums(collar: &Collar, values: &[Sums], radius: usize, work: &mut Work)
                 }
             }
             span = Some((lo, hi));
-            out[k] = sum;
+            emit(k, &sum);
         }
     }
-    out
 }
 
 /// F of every outer pixel of the collar, in the order of `collar.outer`: `None` for pixels
@@ -177,28 +181,27 @@ pub fn flatness_grid(
             [1, fixed(c), fixed(s), fixed(a), fixed(a * a)]
         })
         .collect();
-    window_sums(collar, &values, radius, work)
-        .into_iter()
-        .map(|[m, sc, ss, sa, sa2]| {
-            if ((m - 1) as u64) < min_neighbours as u64 {
-                return None;
+    let mut out = vec![None; collar.n_outer];
+    window_sums(collar, &values, radius, work, |k, &[m, sc, ss, sa, sa2]| {
+        if ((m - 1) as u64) < min_neighbours as u64 {
+            return;
+        }
+        // One division per pixel instead of one per plane: the product's extra rounding is
+        // ~1e-16 relative, far below FLATNESS_RESOLUTION.
+        let inv = 1.0 / (scale * m as f64);
+        let mean = |t: i64| t as f64 * inv;
+        let (mean_c, mean_s) = (mean(sc), mean(ss));
+        let f = match measure {
+            Flatness::Circular => 1.0 - mean_c.hypot(mean_s),
+            Flatness::Paper => {
+                let mu = mean_c * mean_s;
+                mean(sa2) - 2.0 * mu * mean(sa) + mu * mu
             }
-            // One division per pixel instead of one per plane: the product's extra rounding
-            // is ~1e-16 relative, far below FLATNESS_RESOLUTION.
-            let inv = 1.0 / (scale * m as f64);
-            let mean = |t: i64| t as f64 * inv;
-            let (mean_c, mean_s) = (mean(sc), mean(ss));
-            let f = match measure {
-                Flatness::Circular => 1.0 - mean_c.hypot(mean_s),
-                Flatness::Paper => {
-                    let mu = mean_c * mean_s;
-                    mean(sa2) - 2.0 * mu * mean(sa) + mu * mu
-                }
-            };
-            // Both measures are ≥ 0; rounding can leave −1e-17 on a perfectly flat window.
-            Some(f.max(0.0))
-        })
-        .collect()
+        };
+        // Both measures are ≥ 0; rounding can leave −1e-17 on a perfectly flat window.
+        out[k] = Some(f.max(0.0));
+    });
+    out
 }
 
 #[cfg(test)]
@@ -243,7 +246,8 @@ mod tests {
                 .collect();
             for radius in [0, 1, 3, 9, 1000, usize::MAX] {
                 let mut work = Work::default();
-                let got = window_sums(&collar, &values, radius, &mut work);
+                let mut got = vec![[0i64; PLANES]; collar.n_outer];
+                window_sums(&collar, &values, radius, &mut work, |k, s| got[k] = *s);
                 let want = direct_sums(&collar, &values, radius);
                 assert_eq!(got, want, "trial {trial}, r = {radius}");
             }

@@ -51,28 +51,36 @@ impl Collar {
         let mut outer_px = Vec::new();
         // Inner pixels in row-major order first; regrouped by column below.
         let mut inner_px: Vec<(u32, u32)> = Vec::new();
+        // u64 sums are exact for any image that fits in memory, so the centre is exact too.
+        let (mut sum_u, mut sum_v) = (0u64, 0u64);
         let mut take = |r: usize, c: usize, v: T| {
+            let p = (r as u32, c as u32);
             if v == outer {
-                outer_px.push((r as u32, c as u32));
+                outer_px.push(p);
             } else if v == inner {
-                inner_px.push((r as u32, c as u32));
+                inner_px.push(p);
+            } else {
+                return;
             }
+            sum_u += c as u64;
+            sum_v += r as u64;
         };
-        // The only pass over the whole image. A contiguous row is first tested with a
-        // branch-free count (vectorised), and only rows that hold collar pixels are walked.
+        // The only pass over the whole image, in chunks of CHUNK pixels: a chunk is first
+        // tested with a branch-free count (vectorised), and only chunks that hold collar
+        // pixels are walked pixel by pixel.
+        const CHUNK: usize = 32;
         for (r, row) in mask.rows().into_iter().enumerate() {
             match row.as_slice() {
                 Some(slice) => {
-                    let hits = slice
-                        .iter()
-                        .fold(0usize, |n, v| n + usize::from(is_collar(v)));
-                    if hits == 0 {
-                        continue;
-                    }
-                    let first = slice.iter().position(is_collar).unwrap_or(0);
-                    let last = slice.iter().rposition(is_collar).unwrap_or(0);
-                    for (c, &v) in slice.iter().enumerate().take(last + 1).skip(first) {
-                        take(r, c, v);
+                    for (i, chunk) in slice.chunks(CHUNK).enumerate() {
+                        // A byte-wide OR, so that a byte mask vectorises 32 pixels at once.
+                        let any = chunk.iter().fold(0u8, |n, v| n | u8::from(is_collar(v)));
+                        if any == 0 {
+                            continue;
+                        }
+                        for (j, &v) in chunk.iter().enumerate() {
+                            take(r, i * CHUNK + j, v);
+                        }
                     }
                 }
                 None => {
@@ -81,12 +89,6 @@ impl Collar {
                     }
                 }
             }
-        }
-        // u64 sums are exact for any image that fits in memory, so the centre is exact too.
-        let (mut sum_u, mut sum_v) = (0u64, 0u64);
-        for &(r, c) in outer_px.iter().chain(&inner_px) {
-            sum_u += u64::from(c);
-            sum_v += u64::from(r);
         }
         let (n_outer, n_inner) = (outer_px.len(), inner_px.len());
         let n = (n_outer + n_inner) as f64;

@@ -40,9 +40,11 @@ impl Offset {
     }
 }
 
-/// The reach of the first try, in pixels: about the width of a collar's outer band at the
-/// resolutions the method is used at, so most outer pixels settle in one try.
-pub const FIRST_REACH: i64 = 16;
+/// The reach of the first try, in pixels: a little more than the width of a collar's outer
+/// band at the resolutions the method is used at (22 px for a collar a third of a 750x750
+/// image), so that nearly every collar pixel settles in one try. 8, 16, 24, 48 and 64 were
+/// slower on the benchmark's rings (`examples/profile_stages.rs`).
+pub const FIRST_REACH: i64 = 32;
 
 /// Side of a coarse-grid cell, in pixels.
 const CELL: usize = 16;
@@ -247,8 +249,9 @@ impl Scratch {
     }
 }
 
-/// A pending outer pixel: index into `collar.outer`, column, and squared reach.
-type Query = (usize, i64, i64);
+/// A pending outer pixel: index into `collar.outer`, column, squared reach and reach (its
+/// integer square root).
+type Query = (usize, i64, i64, i64);
 
 fn isqrt(v: i64) -> i64 {
     let mut s = (v as f64).sqrt() as i64;
@@ -278,12 +281,11 @@ fn settle_row(
     while i < queries.len() {
         // A group: queries whose windows [x − ρ, x + ρ] overlap or touch, so that the columns
         // of their union are one range.
-        let reach = isqrt(queries[i].2);
-        let (mut left, mut right, mut top) = (queries[i].1 - reach, queries[i].1 + reach, reach);
+        let (_, x, _, reach) = queries[i];
+        let (mut left, mut right, mut top) = (x - reach, x + reach, reach);
         let mut end = i + 1;
         while end < queries.len() {
-            let (_, x, r2) = queries[end];
-            let reach = isqrt(r2);
+            let (_, x, _, reach) = queries[end];
             if x - reach > right + 1 {
                 break;
             }
@@ -313,14 +315,14 @@ fn settle_row(
             }
         }
         if scratch.pos.is_empty() {
-            unsettled.extend(group.iter().map(|&(k, x, _)| (k, x, i64::MAX)));
+            unsettled.extend(group.iter().map(|&(k, x, _, _)| (k, x, i64::MAX, 0)));
             continue;
         }
         work.envelope_sites += scratch.pos.len() as u64;
         let (x0, x_end) = (group[0].1, group[group.len() - 1].1 + 1);
         scratch.envelope(x0, x_end);
         let mut seg = 0;
-        for &(k, x, r2) in group {
+        for &(k, x, r2, _) in group {
             while seg + 1 < scratch.t.len() && scratch.t[seg + 1] <= x {
                 seg += 1;
             }
@@ -335,7 +337,7 @@ fn settle_row(
                     dv: dr as i32,
                 };
             } else {
-                unsettled.push((k, x, d2));
+                unsettled.push((k, x, d2, 0));
             }
         }
     }
@@ -355,7 +357,8 @@ pub fn outward_offsets(collar: &Collar, work: &mut Work) -> Option<Vec<Offset>> 
     let (mut queries, mut second, mut left) = (Vec::new(), Vec::new(), Vec::new());
     for (r, ks) in collar.outer_rows() {
         queries.clear();
-        queries.extend(ks.map(|k| (k, i64::from(collar.outer[k].1), FIRST_REACH * FIRST_REACH)));
+        let first = (FIRST_REACH * FIRST_REACH, FIRST_REACH);
+        queries.extend(ks.map(|k| (k, i64::from(collar.outer[k].1), first.0, first.1)));
         second.clear();
         settle_row(
             &mut columns,
@@ -375,6 +378,7 @@ pub fn outward_offsets(collar: &Collar, work: &mut Work) -> Option<Vec<Offset>> 
                 q.2 = grid.bound(r, q.1 as usize);
                 work.grid_cells += 1;
             }
+            q.3 = isqrt(q.2);
         }
         left.clear();
         settle_row(
@@ -466,16 +470,23 @@ mod tests {
     fn nearest_matches_all_pairs_on_large_sparse_grids_that_need_the_second_try() {
         // Scattered pixels farther apart than the first reach, on images larger than a cell.
         let mut rng = XorShift(0x2545f4914f6cdd1d);
-        for trial in 0..40 {
-            let (h, w) = (20 + trial * 3 % 70, 30 + trial * 7 % 90);
-            let per_mille = [1, 3, 10, 30][trial % 4];
-            let m = Array2::from_shape_fn((h, w), |_| match rng.next() % 1000 {
-                v if v < per_mille => 2u8,
-                v if v < 3 * per_mille => 1,
+        let mut grid_used = 0;
+        for trial in 0..60 {
+            let (h, w) = (40 + trial * 13 % 140, 50 + trial * 7 % 150);
+            let per_10k = [3, 10, 30, 100][trial % 4];
+            let m = Array2::from_shape_fn((h, w), |_| match rng.next() % 10_000 {
+                v if v < per_10k => 2u8,
+                v if v < 3 * per_10k => 1,
                 _ => 0,
             });
-            assert_eq!(offsets(&m).0, brute(&m), "trial {trial}, {h}x{w}");
+            let (got, work) = offsets(&m);
+            assert_eq!(got, brute(&m), "trial {trial}, {h}x{w}");
+            grid_used += usize::from(work.grid_cells > 0);
         }
+        assert!(
+            grid_used >= 10,
+            "only {grid_used} trials took the second try's grid"
+        );
     }
 
     #[test]
