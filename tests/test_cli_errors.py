@@ -89,6 +89,15 @@ def test_usage_errors_are_one_line_too(capsys):
     assert err.startswith("graspsel select: error: the following arguments are required: --depth")
 
 
+def test_version(capsys):
+    import graspsel
+
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out == f"graspsel {graspsel.__version__}\n"
+
+
 def test_error_line_keeps_bugs_as_tracebacks():
     assert error_line(ValueError("--x: bad")) == "--x: bad"
     assert error_line(FileNotFoundError(2, "No such file or directory", "a.png")) == \

@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="graspsel",
         description="Grasp a hanging garment by its collar from RGB-D segmentation.",
     )
+    from graspsel import __version__
+
+    parser.add_argument("--version", action="version", version=f"graspsel {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in _COMMANDS.values():
         importlib.import_module(module).register(sub)
