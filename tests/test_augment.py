@@ -312,6 +312,19 @@ def test_augmenter_step_freezes_bn_and_leaves_model_grads_alone():
     assert all(p.grad is None for p in fresh.parameters())
 
 
+def test_non_finite_objective_skips_the_step():
+    rgb, depth, label = batch(2)
+    label = torch.full_like(label, IGNORE_INDEX)  # mean cross-entropy over no pixel: NaN
+    model = TinyNet()
+    aug = AdversarialAugmenter(generator=0)
+    before = [p.detach().clone() for p in aug.parameters()]
+    stats = aug.augmenter_step(model, EMATeacher(model), rgb, depth, label, ce)
+    assert stats["skipped"] == 1.0
+    assert all(torch.equal(a, b) for a, b in zip(before, aug.parameters()))
+    ok = aug.augmenter_step(model, EMATeacher(model), *batch(2), ce)
+    assert ok["skipped"] == 0.0
+
+
 def test_augmenter_steps_increase_target_loss_on_fixed_model():
     """A model fitted to colour-coded blocks is fixed; the augmenter, starting at the identity,
     learns within a few steps to raise that model's loss on its samples (measured on the same

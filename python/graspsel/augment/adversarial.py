@@ -481,7 +481,9 @@ class AdversarialAugmenter(nn.Module):
         Returns:
             Floats: ``aug_loss`` (the minimised objective), ``target_loss`` (loss_fn of the
             model on the augmented batch), ``adversarial_loss``, ``teacher_loss``,
-            ``color_penalty``, ``ignored_fraction`` (label pixels that are 255 after it).
+            ``color_penalty``, ``ignored_fraction`` (label pixels that are 255 after it),
+            ``skipped`` (1.0 when the gradient was not finite, e.g. every label 255, and no
+            step was taken).
         """
         self._check(rgb, depth, label)
         self._sync_parameters()
@@ -509,11 +511,21 @@ class AdversarialAugmenter(nn.Module):
             else:
                 grads = tuple(None for _ in trainable)
         filled = [torch.zeros_like(p) if g is None else g for p, g in zip(trainable, grads)]
-        for p, g in zip(trainable, self._all_reduce_grads(filled)):
-            p.grad = g
-        self.optimizer.step()
+        # A batch whose labels are all 255 after the warp makes a mean loss NaN; one NaN step
+        # would ruin the augmenter for good. A non-finite objective poisons the gradient here,
+        # and the check is on the reduced gradients, which are the same on every rank, so all
+        # ranks skip together.
+        if filled and not bool(torch.isfinite(total.detach())):
+            filled[0] = torch.full_like(filled[0], float("nan"))
+        reduced = self._all_reduce_grads(filled)
+        finite = all(bool(torch.isfinite(g).all()) for g in reduced)
+        if finite:
+            for p, g in zip(trainable, reduced):
+                p.grad = g
+            self.optimizer.step()
         self.optimizer.zero_grad(set_to_none=True)
         return {
+            "skipped": 0.0 if finite else 1.0,
             "aug_loss": float(total.detach()),
             "target_loss": float(target_loss.detach()),
             "adversarial_loss": float(adv.detach()),
