@@ -4,6 +4,7 @@ references shape), with exact resume, AMP on CUDA and DistributedDataParallel un
 from __future__ import annotations
 
 import csv
+import inspect
 import io
 import math
 import os
@@ -290,7 +291,10 @@ def train_step(
     stats: dict[str, float] = {}
     if augmenter is not None:
         teacher.update(model)
-        stats = augmenter.augmenter_step(model, teacher, rgb, depth, label, loss_fn)
+        # bfloat16 needs no loss scaling, so the augmenter's step may autocast too (float16
+        # would need a scaler of the augmenter's own).
+        with _autocast(device, amp if amp == torch.bfloat16 else None):
+            stats = augmenter.augmenter_step(model, teacher, rgb, depth, label, loss_fn)
     return value, stats
 
 
@@ -616,8 +620,14 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
             from graspsel.augment import AdversarialAugmenter, EMATeacher
 
             depth_channels = m["depth_channels"] if getattr(model, "uses_depth", True) else 0
+            aug_kwargs = dict(a["adversarial"])
+            if class_weights is not None and "class_weights" not in aug_kwargs and \
+                    "class_weights" in inspect.signature(AdversarialAugmenter).parameters:
+                # Without them the background dominates the augmenter's adversarial term as
+                # it would dominate the model's loss.
+                aug_kwargs["class_weights"] = class_weights
             augmenter = AdversarialAugmenter(depth_channels=depth_channels,
-                                             **a["adversarial"]).to(device)
+                                             **aug_kwargs).to(device)
             teacher = EMATeacher(net, decay=a["teacher_decay"])
 
         start_epoch, best, history = 0, -math.inf, []
