@@ -346,6 +346,7 @@ def train_one_epoch(
     model.train()
     total_loss, steps, images = 0.0, 0, 0
     aug_sums: dict[str, float] = {}
+    aug_counts: dict[str, int] = {}
     start = time.perf_counter()
     bar = tqdm(loader, desc=f"epoch {epoch + 1}", unit="batch", disable=not progress,
                leave=False, dynamic_ncols=True)
@@ -361,7 +362,10 @@ def train_one_epoch(
             raise FloatingPointError(f"the loss is {loss} at epoch {epoch + 1}, step "
                                      f"{steps + 1}; lower train.lr or check the data")
         for k, v in stats.items():
-            aug_sums[k] = aug_sums.get(k, 0.0) + float(v)
+            # A skipped augmenter step reports NaN losses: leave them out of the means.
+            if math.isfinite(float(v)):
+                aug_sums[k] = aug_sums.get(k, 0.0) + float(v)
+                aug_counts[k] = aug_counts.get(k, 0) + 1
         if on_first_batch is not None and steps == 0:
             on_first_batch(batch, augmenter)
         steps += 1
@@ -375,7 +379,7 @@ def train_one_epoch(
     seconds = time.perf_counter() - start
     out = {"train_loss": total_loss / max(steps, 1), "images_per_s": images / max(seconds, 1e-9),
            "seconds": seconds}
-    out.update({f"aug_{k}": v / max(steps, 1) for k, v in aug_sums.items()})
+    out.update({f"aug_{k}": v / aug_counts[k] for k, v in aug_sums.items()})
     return out
 
 
