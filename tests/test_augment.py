@@ -557,3 +557,8 @@ def test_save_grid_writes_decodable_png(tmp_path):
     assert cv2.imread(str(tmp_path / "one.png")).shape == (H, 6 * W + 10, 3)
     with pytest.raises(ValueError, match="png"):
         save_grid(tmp_path / "a.jpg", rgb, depth, label, *out)
+    with pytest.raises(ValueError, match="label_a"):
+        save_grid(tmp_path / "b.png", rgb, depth, label, out[0], out[1], out[2][:, :8])
+    with pytest.raises(ValueError, match="max_samples"):
+        save_grid(tmp_path / "b.png", rgb, depth, label, *out, max_samples=0)
+    assert not (tmp_path / "b.png").exists()

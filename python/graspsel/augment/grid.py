@@ -65,7 +65,11 @@ def render_grid(rgb, depth, label, rgb_a, depth_a, label_a, *, max_samples: int 
     cv2 = require("cv2")
     rgb, rgb_a = _numpy(rgb, "rgb", True), _numpy(rgb_a, "rgb_a", True)
     label, label_a = _numpy(label, "label", False), _numpy(label_a, "label_a", False)
-    n, _, h, w = rgb.shape
+    if max_samples < 1:
+        raise ValueError(f"max_samples: must be >= 1, got {max_samples}")
+    n, c, h, w = rgb.shape
+    if c != 3 or rgb_a.shape[1] != 3:
+        raise ValueError(f"rgb: expected 3 channels, got shapes {rgb.shape} and {rgb_a.shape}")
     depths = None
     if depth is not None and depth_a is not None:
         depths = (_numpy(depth, "depth", True), _numpy(depth_a, "depth_a", True))
