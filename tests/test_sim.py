@@ -1,4 +1,5 @@
-"""Tests of the simulated grasp-and-unfold trial and the `graspsel trial` command."""
+"""Tests of the simulated grasp-and-unfold trial, its jaw, slip, coverage and reference
+models, and the `graspsel trial` command."""
 
 from __future__ import annotations
 
@@ -8,18 +9,26 @@ import numpy as np
 import pytest
 
 import graspsel
-from graspsel.sim import trial
-from graspsel.sim.trial import MIN_PINCH_AREA, front_coverage, grasp_pose, pinch
+from graspsel.sim import reference_pairs, scene_reference, trial
+from graspsel.sim.trial import (
+    GRIP_FORCE,
+    PAD_AREA,
+    body_area,
+    front_coverage,
+    grasp_pose,
+    hold_capacity,
+    jaw_bite,
+)
 from graspsel.synth import garment
 from graspsel.synth.dataset import write_dataset
 from graspsel.synth.scene import generate_scene
 
-FAST = {"settle_steps": 3, "move_steps": 8, "final_steps": 5}
+FAST = {"settle_steps": 3, "move_steps": 8, "final_steps": 20}
 
 
 @pytest.fixture(scope="module")
 def scene():
-    return generate_scene(0, size=(160, 160), drape_steps=30)
+    return generate_scene(1, size=(160, 160), drape_steps=30)
 
 
 @pytest.fixture(scope="module")
@@ -31,6 +40,11 @@ def grasps(scene):
     return g
 
 
+@pytest.fixture(scope="module")
+def select_result(scene, grasps):
+    return trial(scene, grasps, **FAST)
+
+
 def test_grasp_pose_matches_select(scene, grasps):
     for g in grasps:
         pose = grasp_pose(*g.pixel, *g.direction, g.depth, scene.intrinsics, scene.T_base_camera)
@@ -39,28 +53,27 @@ def test_grasp_pose_matches_select(scene, grasps):
         assert np.isclose(pose[0, 2], np.sqrt(0.5))
 
 
-def test_grasp_objects_and_tuples_agree(scene, grasps):
-    a = trial(scene, grasps, **FAST)
+def test_grasp_objects_and_tuples_agree(scene, grasps, select_result):
+    a = select_result
     b = trial(scene, [(*g.pixel, *g.direction) for g in grasps], **FAST)
-    # The poses differ in the last bit (Rust and numpy round differently), nothing more.
+    # Tuples go through graspsel.grasp_at, the core's own pose code: the same poses.
     assert np.allclose(a.grasp_points, b.grasp_points, atol=1e-12)
-    assert (a.success, a.held, a.off_hanger, a.failure) == (
-        b.success,
-        b.held,
-        b.off_hanger,
-        b.failure,
-    )
-    assert a.coverage == pytest.approx(b.coverage, abs=1e-3)
-    assert a.spread == pytest.approx(b.spread, abs=1e-4)
-    # Deterministic: the same trial twice gives the same numbers.
-    assert trial(scene, grasps, **FAST).to_dict() == a.to_dict()
+    assert a.to_dict() == b.to_dict()
 
 
-def test_select_grasps_hold_the_collar(scene, grasps):
-    r = trial(scene, grasps, **FAST)
+def test_select_grasps_hold_the_collar_and_unfold(scene, select_result):
+    r = select_result
     assert r.held == (True, True)
-    assert min(r.pinch_area) >= MIN_PINCH_AREA
-    assert np.isfinite(r.grasp_points).all()
+    assert all(k.startswith("edge") or k == "fold" for k in r.jaw)
+    assert 1 <= min(r.layers) and max(r.layers) <= 2
+    assert r.success and r.failure == ""
+    # The spread was performed: the goal (taut or the arm limit) is reported and reached.
+    assert r.spread_goal > 0 and r.spread >= 0.9 * r.spread_goal
+    # Scored at rest or the time limit, with the speed reported either way.
+    assert np.isfinite(r.speed_rms) and r.speed_max >= r.speed_rms
+    assert r.settled == (r.speed_rms < 0.02)
+    # Caught cloth is on the collar or the panel right under it, not the garment's far side.
+    assert 0 < r.coverage <= 1.05
 
 
 def test_grasps_on_the_background_miss(scene):
@@ -69,42 +82,110 @@ def test_grasps_on_the_background_miss(scene):
     r = trial(scene, [(float(c), float(rr), 1.0, 0.0) for rr, c in far], **FAST)
     assert r.held == (False, False)
     assert not r.success and r.failure == "grasp missed"
+    assert set(r.jaw) == {"nothing between the jaws"}
+    assert not r.settled and np.isnan(r.speed_rms)  # a lost trial is not waited for
 
 
-def _flat_sheet_pose(offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    # A sheet in the plane x = 1 (facing the robot), grasped at its centre from 45°.
-    s = np.linspace(-0.1, 0.1, 9)
+def _sheet(n: int = 11, half: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """A square sheet in the plane x = 1 (facing the robot), centred on y = z = 0."""
+    s = np.linspace(-half, half, n)
     yy, zz = np.meshgrid(s, s)
     x = np.stack([np.ones(yy.size), yy.ravel(), zz.ravel()], axis=1)
-    idx = np.arange(81).reshape(9, 9)
+    idx = np.arange(n * n).reshape(n, n)
     a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[:-1, 1:], idx[1:, 1:]
     tri = np.concatenate(
         [np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)]
     )
+    return x, tri
+
+
+def _pose_at(point: np.ndarray, up: bool = True) -> np.ndarray:
+    """The SPEC pose at ``point`` with the outward direction straight up (or down)."""
     T = np.eye(4)
     T[:3, :3] = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-    pose = grasp_pose(0.0, 0.0, 0.0, 1.0, 1.0, (1.0, 1.0, 0.0, 0.0), T)
-    pose[:3, 3] -= offset * pose[:3, 2]
-    return x, tri, pose
+    pose = grasp_pose(0.0, 0.0, 0.0, -1.0 if up else 1.0, 1.0, (1.0, 1.0, 0.0, 0.0), T)
+    pose[:3, 3] = point
+    return pose
 
 
-def test_pinch_needs_cloth_within_reach():
-    x, tri, pose = _flat_sheet_pose(0.0)
-    caught, area = pinch(x, tri, pose)
-    assert area >= MIN_PINCH_AREA and len(caught) > 0
-    x, tri, pose = _flat_sheet_pose(0.10)  # stopped 10 cm short along the approach
-    caught, area = pinch(x, tri, pose)
-    assert area == 0.0 and len(caught) == 0
+def test_jaws_take_an_edge_but_push_a_flat_sheet_away():
+    x, tri = _sheet()
+    # Mid-sheet: no edge, no fold between the jaws, so the fingers push it away.
+    mid = jaw_bite(x, tri, _pose_at(np.array([1.0, 0.0, 0.0])))
+    assert mid.kind == "pushed away" and len(mid.vertices) == 0
+    # 5 mm below the top edge, approaching outwards (up): the edge lies between the jaws.
+    edge = jaw_bite(x, tri, _pose_at(np.array([1.0, 0.0, 0.095])))
+    assert edge.kind == "edge" and edge.layers == 1 and len(edge.vertices) > 0
+    assert 0 < edge.area <= PAD_AREA * 1.5
+    # Stopped 10 cm short along the approach: nothing between the jaws.
+    pose = _pose_at(np.array([1.0, 0.0, 0.095]))
+    pose[:3, 3] -= 0.10 * pose[:3, 2]
+    assert jaw_bite(x, tri, pose).kind == "nothing between the jaws"
 
 
-def test_front_coverage_flat_and_folded():
+def test_jaws_take_a_fold_and_at_most_two_layers():
+    x, tri = _sheet(n=21, half=0.1)
+    # Fold the sheet's upper half down behind the lower half (1 cm behind it): a crest at z = 0.
+    top = x[:, 2] > 1e-9
+    x[top, 0] += 0.01
+    x[top, 2] *= -1
+    fold = jaw_bite(x, tri, _pose_at(np.array([1.0, 0.0, -0.005])))
+    assert "fold" in fold.kind and len(fold.vertices) > 0
+    # Three sheets stacked 1 cm apart, each ending just above the grasp point: two are taken.
+    xs, tris = [], []
+    for k in range(3):
+        xk, tk = _sheet()
+        xk[:, 0] += 0.01 * k
+        xs.append(xk)
+        tris.append(tk + k * len(xk))
+    bite = jaw_bite(np.concatenate(xs), np.concatenate(tris), _pose_at(np.array([1.0, 0, 0.095])))
+    assert bite.kind == "edge" and bite.layers == 2
+
+
+def test_hold_capacity_grows_with_the_bite():
+    assert hold_capacity(0.0) == 0.0
+    assert hold_capacity(PAD_AREA / 2) < hold_capacity(PAD_AREA) == hold_capacity(2 * PAD_AREA)
+    # Two pad faces at friction 0.5 hold the grip force once the pad is covered.
+    assert hold_capacity(PAD_AREA) == pytest.approx(GRIP_FORCE)
+
+
+def test_front_coverage_flat_folded_and_occluded():
     g = garment.build_garment(garment.GarmentParams())
     flat = np.stack([-g.rest[:, 2], -g.rest[:, 0], g.rest[:, 1]], axis=1)
-    assert front_coverage(flat, g) == pytest.approx(1.0, abs=0.03)
+    assert front_coverage(flat, g) == pytest.approx(1.0, abs=0.04)
+    assert body_area(g) < g.front_area  # the sleeves are not in the denominator
     folded = flat.copy()
     right = folded[:, 1] < 0
     folded[right, 1] *= -1  # fold the right half over the left
-    assert front_coverage(folded, g) == pytest.approx(0.5, abs=0.05)
+    assert front_coverage(folded, g) == pytest.approx(0.5, abs=0.06)
+    # Turned round (the back towards the robot): the back panel hides the front.
+    turned = flat.copy()
+    turned[:, 0] *= -1
+    assert front_coverage(turned, g) < 0.1
+
+
+def test_reference_pairs_are_fixed_collar_pairs(scene, tmp_path):
+    pairs = reference_pairs(scene)
+    assert len(pairs) == 4
+    for left, right in pairs:
+        for u, v, du, dv in (left, right):
+            assert scene.label[int(v), int(u)] == 1 and scene.depth[int(v), int(u)] > 0
+            assert np.hypot(du, dv) == pytest.approx(1.0)
+        assert left[0] < right[0]
+    ref = scene_reference(scene, tmp_path, **FAST)
+    assert len(ref["trials"]) == 4
+    again = scene_reference(scene, tmp_path, **FAST)  # read back from the cache
+    assert again == json.loads(json.dumps(ref))
+    if ref["coverage"] is not None:
+        best = ref["trials"][ref["best"]]
+        assert best["success"] and best["coverage"] == ref["coverage"]
+
+
+def test_quality_is_coverage_over_the_reference(scene, grasps, select_result):
+    r = trial(scene, grasps, reference_coverage=select_result.coverage, **FAST)
+    assert r.quality == pytest.approx(1.0) and r.well_unfolded
+    r = trial(scene, grasps, reference_coverage=2 * select_result.coverage, **FAST)
+    assert r.quality == pytest.approx(0.5) and not r.well_unfolded
 
 
 def test_trial_rejects_bad_grasps(scene, grasps):

@@ -396,8 +396,12 @@ def _contacts(model: ClothModel, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 def _self_collide(
     model: ClothModel, p: np.ndarray, w: np.ndarray, i: np.ndarray, j: np.ndarray
-) -> None:
-    """Push apart the contact pairs (i, j) that are closer than the cloth thickness."""
+) -> np.ndarray | None:
+    """Push apart the contact pairs (i, j) that are closer than the cloth thickness.
+
+    Returns:
+        a mask of the vertices that were moved, None when none was.
+    """
     n = model.n
     tri = model.triangles
     q = collision_points(p, tri)
@@ -405,7 +409,7 @@ def _self_collide(
     dist = np.sqrt(np.einsum("ij,ij->i", d, d))
     hit = dist < model.thickness
     if not hit.any():
-        return
+        return None
     i, j, d, dist = i[hit], j[hit], d[hit], dist[hit]
     normal = d / np.maximum(dist, 1e-9)[:, None]
     push = (0.5 * (model.thickness - dist))[:, None] * normal
@@ -421,6 +425,7 @@ def _self_collide(
     for k in range(3):
         dv[:, k] += np.bincount(tri.ravel(), np.repeat(tri_corr[:, k], 3), n)
     p += dv * (w > 0)[:, None]
+    return np.any(dv != 0, axis=1) & (w > 0)
 
 
 def push_out_of_capsule(p: np.ndarray, w: np.ndarray, cap: Capsule, margin: float) -> None:
@@ -452,6 +457,7 @@ def step(
     tethers: Tethers | None = None,
     damping: float = 0.02,
     self_collision: bool = True,
+    contact_friction: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Advance the cloth one time step.
 
@@ -475,6 +481,8 @@ def step(
         tethers: long-range attachments to the pinned vertices (see :class:`Tethers`).
         damping: fraction of velocity lost per step (air drag and internal friction).
         self_collision: whether to resolve cloth-cloth contact.
+        contact_friction: share of its velocity a vertex in cloth-cloth contact loses per
+            substep (friction between touching layers; 0 = frictionless contact).
 
     Returns:
         the new positions and velocities.
@@ -510,12 +518,15 @@ def step(
         _project_jacobi(p, w, model.bending, model.n)
         if tethers is not None:
             _project_tethers(p, w, tethers)
+        touched = None
         if ci is not None and len(ci):
-            _self_collide(model, p, w, ci, cj)
+            touched = _self_collide(model, p, w, ci, cj)
         for cap in capsules:
             push_out_of_capsule(p, w, cap, margin)
         for f in projectors:
             f(p, w)
         v = (p - x) / h
+        if contact_friction > 0 and touched is not None:
+            v[touched] *= 1.0 - contact_friction
         x = p
     return x, v
