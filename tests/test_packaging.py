@@ -23,7 +23,7 @@ PROJECT = PYPROJECT["project"]
 CARGO = tomllib.loads((ROOT / "Cargo.toml").read_text())["package"]
 
 # Distribution name -> the module it provides.
-IMPORT_NAME = {"opencv-python-headless": "cv2", "pyyaml": "yaml"}
+IMPORT_NAME = {"opencv-python-headless": "cv2", "pyyaml": "yaml", "pillow": "PIL"}
 
 
 def _dist(req: str) -> str:
