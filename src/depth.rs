@@ -43,6 +43,7 @@ macro_rules! float_depth {
 float_depth!(f32, f64);
 
 /// Mean of the valid depths among the 4 pixels at distance 1 from (row, col), in metres.
+#[inline]
 pub fn neighbour_depth<D: DepthSample>(
     depth: &ArrayView2<'_, D>,
     row: usize,

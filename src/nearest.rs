@@ -181,27 +181,36 @@ impl Grid {
     }
 }
 
-/// The candidate parabolas of one envelope: column, g and the row of the column's pixel.
+/// One candidate parabola: column, g and the row of the column's nearest inner pixel.
+#[derive(Clone, Copy)]
+struct Site {
+    pos: i64,
+    g: i64,
+    row: i64,
+}
+
+/// The candidate parabolas of one envelope and the envelope itself.
 #[derive(Default)]
 struct Scratch {
-    pos: Vec<i64>,
-    g: Vec<i64>,
-    row: Vec<i64>,
+    sites: Vec<Site>,
     s: Vec<usize>,
     t: Vec<i64>,
 }
 
 impl Scratch {
-    /// The lower envelope over x in `x0..x_end` of the parabolas (x − pos[j])² + g[j]², in
-    /// the (d², row, column) order: segment k covers `t[k]..t[k + 1]` and is won by parabola
-    /// `s[k]`.
+    /// The lower envelope over x in `x0..x_end` of the parabolas (x − pos)² + g², in the
+    /// (d², row, column) order: segment k covers `t[k]..t[k + 1]` and is won by site `s[k]`.
     fn envelope(&mut self, x0: i64, x_end: i64) {
-        let (pos, g, frow) = (&self.pos, &self.g, &self.row);
-        let key = |x: i64, j: usize| ((x - pos[j]) * (x - pos[j]) + g[j] * g[j], frow[j], pos[j]);
-        // First x at which parabola b (right of a) beats parabola a.
+        let sites = &self.sites;
+        let key = |x: i64, j: usize| {
+            let Site { pos, g, row } = sites[j];
+            ((x - pos) * (x - pos) + g * g, row, pos)
+        };
+        // First x at which site b (right of a) beats site a.
         let start = |a: usize, b: usize| {
-            let (i, u) = (pos[a], pos[b]);
-            let (n, d) = (u * u - i * i + g[b] * g[b] - g[a] * g[a], 2 * (u - i));
+            let (sa, sb) = (sites[a], sites[b]);
+            let (i, u) = (sa.pos, sb.pos);
+            let (n, d) = (u * u - i * i + sb.g * sb.g - sa.g * sa.g, 2 * (u - i));
             // floor(n / d). Below 2^52, through f64: n and d are exact and a non-integer
             // quotient is at least 1/d from the next integer, far more than the division's
             // rounding, and an f64 division is several times cheaper than a 64-bit idiv.
@@ -215,7 +224,7 @@ impl Scratch {
             }
             // At an integer intersection the values tie; b takes it only with the smaller row
             // (equal rows leave it to a, the smaller column).
-            if q * d == n && frow[b] < frow[a] {
+            if q * d == n && sb.row < sa.row {
                 q
             } else {
                 q + 1
@@ -226,7 +235,7 @@ impl Scratch {
         t.clear();
         s.push(0);
         t.push(x0);
-        for b in 1..pos.len() {
+        for b in 1..sites.len() {
             loop {
                 let q = s.len() - 1;
                 if key(t[q], b) < key(t[q], s[q]) {
@@ -296,9 +305,7 @@ fn settle_row(
         }
         let group = &queries[i..end];
         i = end;
-        scratch.pos.clear();
-        scratch.g.clear();
-        scratch.row.clear();
+        scratch.sites.clear();
         let first = columns.cols.partition_point(|&c| i64::from(c) < left);
         for j in first..columns.cols.len() {
             let c = i64::from(columns.cols[j]);
@@ -309,16 +316,14 @@ fn settle_row(
             let (g, row) = columns.at(j, r as u32);
             // A column whose pixel is farther than every reach of the group cannot win.
             if g <= top {
-                scratch.pos.push(c);
-                scratch.g.push(g);
-                scratch.row.push(row);
+                scratch.sites.push(Site { pos: c, g, row });
             }
         }
-        if scratch.pos.is_empty() {
+        if scratch.sites.is_empty() {
             unsettled.extend(group.iter().map(|&(k, x, _, _)| (k, x, i64::MAX, 0)));
             continue;
         }
-        work.envelope_sites += scratch.pos.len() as u64;
+        work.envelope_sites += scratch.sites.len() as u64;
         let (x0, x_end) = (group[0].1, group[group.len() - 1].1 + 1);
         scratch.envelope(x0, x_end);
         let mut seg = 0;
@@ -326,8 +331,8 @@ fn settle_row(
             while seg + 1 < scratch.t.len() && scratch.t[seg + 1] <= x {
                 seg += 1;
             }
-            let j = scratch.s[seg];
-            let (dc, dr) = (x - scratch.pos[j], r as i64 - scratch.row[j]);
+            let site = scratch.sites[scratch.s[seg]];
+            let (dc, dr) = (x - site.pos, r as i64 - site.row);
             let d2 = dc * dc + dr * dr;
             // Every inner pixel left out is farther than the reach, so within it this is the
             // exact nearest, ties included.

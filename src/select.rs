@@ -224,7 +224,8 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
             continue;
         };
         stats.candidates += 1;
-        let key = (fv / FLATNESS_RESOLUTION).round() as i64;
+        // round() for F ≥ 0 without a libm call: x + 0.5 is exact for x < 2^52, and F ≤ 1.
+        let key = (fv / FLATNESS_RESOLUTION + 0.5) as i64;
         if best[side].is_none_or(|b| key < b.0) {
             best[side] = Some((key, fv, k, z));
         }
