@@ -23,6 +23,7 @@ _LAZY = {
     "depth_statistics": "graspsel.data.stats",
     "class_frequencies": "graspsel.data.stats",
     "normalization_from_data": "graspsel.data.stats",
+    "NYUDv2": "graspsel.data.nyu",
 }
 
 __all__ = sorted(_LAZY)
