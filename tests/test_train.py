@@ -46,6 +46,18 @@ def data(tmp_path_factory) -> Path:
     return write_tiny_dataset(tmp_path_factory.mktemp("tiny"), n_train=4, n_test=2)
 
 
+@pytest.fixture(scope="module")
+def trained(data, tmp_path_factory) -> Path:
+    """A run folder after one epoch of the tiny recipe."""
+    run = tmp_path_factory.mktemp("run")
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    train_tiny(data, run, "train.epochs=1", "augment.grid_every=0")
+    torch.set_num_threads(before)
+    torch.use_deterministic_algorithms(False)
+    return run
+
+
 def test_resume_is_exact(data, tmp_path):
     check_resume_is_exact(data, tmp_path, "standard")
 
@@ -76,13 +88,12 @@ def test_run_folder_and_checkpoint(data, tmp_path):
     assert cli(["train", "--config", str(TINY), "--data", str(data), "--out", str(out)]) == 2
 
 
-def test_eval_json_matches_segmenter(data, tmp_path, capsys):
+def test_eval_json_matches_segmenter(data, trained, tmp_path, capsys):
     from graspsel.data.folder import read_frame, read_split
     from graspsel.metrics import ConfusionMatrix
     from graspsel.segmenter import Segmenter
 
-    run = tmp_path / "run"
-    train_tiny(data, run, "train.epochs=1")
+    run = trained
     capsys.readouterr()
     assert cli(["eval", "--checkpoint", str(run / "best.pt"), "--data", str(data), "--json",
                 "--out", str(tmp_path / "eval")]) == 0
@@ -231,11 +242,10 @@ def test_nyudv2_recipe_dispatches_to_the_nyu_reader(tmp_path):
     assert len(names) == 40 and names[0] == "wall"
 
 
-def test_init_fine_tunes_from_a_float16_checkpoint(data, tmp_path):
+def test_init_fine_tunes_from_a_float16_checkpoint(data, trained, tmp_path):
     from graspsel.checkpoint import save_checkpoint
 
-    train_tiny(data, tmp_path / "a", "train.epochs=1", "augment.grid_every=0")
-    src = load_checkpoint(tmp_path / "a" / "best.pt")
+    src = load_checkpoint(trained / "best.pt")
     half = {k: v.half() if v.is_floating_point() else v for k, v in src["state_dict"].items()}
     norm = dict(src["normalization"], depth_mean=[2.0])  # to see it is the one used
     save_checkpoint(tmp_path / "ship.pt", model_name=src["model"]["name"],
