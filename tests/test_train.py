@@ -156,6 +156,17 @@ def test_config_overrides_and_errors(tmp_path):
         C.load_config(tmp_path / "missing.yaml")
 
 
+def test_paper_recipes():
+    c = C.load_config(ROOT / "training" / "configs" / "paper-clothing.yaml")
+    assert (c["model"]["name"], c["model"]["backbone"]) == ("bifcnet", "resnet101")
+    assert c["augment"]["crop"] == [750, 750] and c["train"]["epochs"] == 60
+    assert c["augment"]["mode"] == "adversarial"
+    n = C.load_config(ROOT / "training" / "configs" / "paper-nyudv2.yaml")
+    assert (n["model"]["num_classes"], n["model"]["depth_channels"]) == (40, 3)
+    assert (n["data"]["format"], n["data"]["modality"], n["train"]["epochs"]) == (
+        "nyudv2", "hha", 300)
+
+
 def test_cli_errors_are_one_line(data, tmp_path, capsys):
     assert cli(["train", "--config", str(TINY), "--data", str(tmp_path / "none"),
                 "--out", str(tmp_path / "r")]) == 2
