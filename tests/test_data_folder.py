@@ -58,10 +58,10 @@ def test_depth_scale_from_meta_never_guessed(data):
 
 
 def test_palette_label_and_jpg(data):
-    from PIL import Image
+    PIL = pytest.importorskip("PIL.Image")  # only to write the palette PNG
 
     label = tiny_frame(2)["label"]
-    im = Image.fromarray(label, mode="P")
+    im = PIL.fromarray(label, mode="P")
     im.putpalette([0, 0, 0, 255, 0, 0, 0, 255, 0, 0, 0, 255] + [9] * (252 * 3))
     im.save(data / "label" / "0002.png")
     assert cv2.imread(str(data / "label" / "0002.png"), cv2.IMREAD_UNCHANGED).ndim == 3

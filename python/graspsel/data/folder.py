@@ -58,14 +58,12 @@ def _read_label(path: Path) -> np.ndarray:
         return label
     if label.ndim == 3:
         # OpenCV expands palette PNGs to colour; their indices are the labels (LabelMe writes
-        # palette PNGs). Pillow keeps the indices.
-        from PIL import Image
+        # palette PNGs). graspsel.io reads the indices (and equal-channel colour images).
+        from graspsel.io import read_array
 
-        with Image.open(path) as im:
-            if im.mode == "P":
-                return np.asarray(im, dtype=np.uint8).copy()
-        if (label[..., :3] == label[..., :1]).all():
-            return np.ascontiguousarray(label[..., 0]).astype(np.uint8)
+        label = read_array(path, "label")
+        if label.dtype == np.uint8:
+            return label
     raise ValueError(f"data: {path} is not an 8-bit single-channel or palette label image "
                      f"(dtype {label.dtype}, shape {label.shape})")
 
