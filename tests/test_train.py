@@ -65,7 +65,7 @@ def test_resume_is_exact(data, tmp_path):
 def test_run_folder_and_checkpoint(data, tmp_path):
     out = tmp_path / "run"
     code = cli(["train", "--config", str(TINY), "--data", str(data), "--out", str(out),
-                "--epochs", "1", "augment.mode=none", "loss.lovasz=0.5", "loss.dice=0.5"])
+                "--epochs", "1", "--augment", "none", "loss.lovasz=0.5", "loss.dice=0.5"])
     assert code == 0
     for name in ("config.yaml", "metrics.csv", "curves.png", "confusion.png", "last.pt",
                  "best.pt", "grids/epoch_001.png"):
@@ -73,6 +73,7 @@ def test_run_folder_and_checkpoint(data, tmp_path):
     # config.yaml is a valid recipe again, and holds the overrides.
     again = C.load_config(out / "config.yaml")
     assert again["loss"]["lovasz"] == 0.5 and again["train"]["epochs"] == 1
+    assert again["augment"]["mode"] == "none"
     ckpt = load_checkpoint(out / "best.pt")  # weights_only loading
     from graspsel.data.folder import FolderDataset
     from graspsel.data.stats import depth_statistics

@@ -24,6 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--val-data", help="dataset folder of the validation split (default --data)")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--epochs", type=int, help="same as train.epochs=N")
+    p.add_argument("--augment", choices=["none", "standard", "adversarial"],
+                   help="same as augment.mode=MODE (the rows of the paper's Table III)")
     p.add_argument("--resume", help="continue from a RUN/last.pt")
     p.add_argument("--init", help="start from a checkpoint's model, weights and normalisation "
                    "(fine-tuning, e.g. the shipped model), with a fresh optimiser and schedule")
@@ -40,6 +42,8 @@ def run(args: argparse.Namespace) -> int:
         if args.epochs < 1:
             raise ValueError(f"--epochs: must be at least 1, got {args.epochs}")
         overrides.append(f"train.epochs={args.epochs}")
+    if args.augment is not None:
+        overrides.append(f"augment.mode={args.augment}")
     if not Path(args.data).is_dir():
         raise FileNotFoundError(f"--data: {args.data} is not a folder")
     out = Path(args.out)
