@@ -1,5 +1,6 @@
 """Benchmark of the synthetic scenes and the simulated trial: scene speed, depth realism
-against the real Kinect frames, and the grasp-success calibration. Prints JSON."""
+against the real Kinect frames, and a quick grasp-success calibration (the full one, with
+intervals, paired tests and unfold quality, is benchmarks/trial_eval.py). Prints JSON."""
 
 from __future__ import annotations
 
@@ -155,17 +156,6 @@ def one_scene(job):
     return rec
 
 
-def _success_at(r, threshold):
-    return bool(
-        r.get("held")
-        and all(r["held"])
-        and r["off_hanger"]
-        and r["upright"] > 0
-        and r["facing"] > 0
-        and r["coverage"] >= threshold
-    )
-
-
 def summarise(recs, real):
     secs = [r["seconds"] for r in recs]
     out = {
@@ -214,12 +204,6 @@ def summarise(recs, real):
                 )
                 if run
                 else None,
-                "success_rate_by_min_coverage": {
-                    str(th): float(
-                        np.mean([_success_at(t, th) if "coverage" in t else False for t in rs])
-                    )
-                    for th in (0.4, 0.5, 0.6)
-                },
                 "seconds_per_trial_median": float(np.median([t["seconds"] for t in run]))
                 if run
                 else None,

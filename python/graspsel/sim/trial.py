@@ -555,14 +555,31 @@ def trial(
     seats = x[state.hang].copy()
     seated = np.ones(len(state.hang), dtype=bool)
 
+    # Cloth edges at each clipped vertex: the cloth pulled out of the clip shows as their
+    # stretch.
+    hang_pos = np.full(model.n, -1)
+    hang_pos[state.hang] = np.arange(len(state.hang))
+    at_clip = np.nonzero((hang_pos[model.edges] >= 0).any(axis=1))[0]
+    clip_edges = model.edges[at_clip]
+    clip_rest = model.edge_rest[at_clip]
+    clip_owner = np.where(hang_pos[clip_edges[:, 0]] >= 0, hang_pos[clip_edges[:, 0]], -1)
+    clip_owner2 = np.where(hang_pos[clip_edges[:, 1]] >= 0, hang_pos[clip_edges[:, 1]], -1)
+
     def clip(p: np.ndarray, w: np.ndarray) -> None:
         # A seated vertex is held sideways by the clip and from below by the bar; it leaves the
-        # clip when lifted out of it, or when dragged farther than the clip's jaws reach.
+        # clip when lifted out of it, when dragged farther than the clip's jaws reach, or when
+        # the cloth next to it is pulled out of the jaws (an edge stretched by CLIP_PULL).
         idx = state.hang[seated]
         s = seats[seated]
         drag = np.linalg.norm(p[idx, :2] - s[:, :2], axis=1)
         rise = p[idx, 2] - s[:, 2]
         gone = (rise > CLIP_LIP) | (drag > CLIP_PULL)
+        excess = np.linalg.norm(p[clip_edges[:, 0]] - p[clip_edges[:, 1]], axis=1) - clip_rest
+        pulled = np.zeros(len(state.hang) + 1, dtype=bool)
+        hit = excess > CLIP_PULL
+        pulled[clip_owner[hit]] = True
+        pulled[clip_owner2[hit]] = True
+        gone |= pulled[:-1][seated]
         keep = ~gone
         p[idx[keep], :2] = s[keep, :2]
         p[idx[keep], 2] = np.maximum(p[idx[keep], 2], s[keep, 2])
