@@ -17,8 +17,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "the same command trains with DistributedDataParallel."
         ),
     )
-    p.add_argument("--config", help="YAML recipe; optional with --resume (the checkpoint's "
-                   "config is used then)")
+    p.add_argument("--config", help="YAML recipe; optional with --resume, which starts from "
+                   "the checkpoint's config (a --config given too is laid over it)")
     p.add_argument("--data", required=True, help="dataset folder (rgb/, depth/, label/, meta/, "
                    "train.txt, test.txt)")
     p.add_argument("--val-data", help="dataset folder of the validation split (default --data)")
