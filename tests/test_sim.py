@@ -210,3 +210,33 @@ def test_trial_command(tmp_path):
     assert res["trials"] == 1 and set(res["results"]["000000"]) >= {"success", "coverage"}
     grasps.write_text("[1, 2]")
     assert main(["trial", "--data", str(data), "--grasps", str(grasps)]) == 2
+
+
+class _PoseGrasp:
+    """A grasp given by its pose alone (the trial uses a Grasp's own pose)."""
+
+    def __init__(self, pose: np.ndarray) -> None:
+        self.pixel, self.direction, self.pose = (0, 0), (0.0, 1.0), pose
+
+
+def test_held_at_the_hem_the_garment_stays_clipped_without_stretching(scene):
+    from graspsel.sim.trial import _hem_vertices
+
+    x, g = scene.state.x, scene.state.garment
+    hem = _hem_vertices(g)
+    hem = hem[np.argsort(x[hem, 2])[:12]]
+    grasps = []
+    for v in (hem[np.argmin(x[hem, 1])], hem[np.argmax(x[hem, 1])]):
+        pose = _pose_at(x[v], up=False)  # outward = down, over the hem edge
+        pose[:3, 3] += np.array([0.0, 0.0, 0.005])
+        grasps.append(_PoseGrasp(pose))
+    r = trial(scene, grasps, **FAST)
+    assert r.held == (True, True) and set(r.jaw) == {"edge"}
+    # Lifting the hem does not lift the neck out of the clip: the trial says so ...
+    assert r.stuck and not r.off_hanger and not r.success
+    assert r.failure == "stuck on the hanger"
+    # ... and the cloth is not stretched to hold it there (version 1: 7x at the clip).
+    m = scene.state.model
+    xf = r.extra["final_positions"]
+    strain = np.linalg.norm(xf[m.edges[:, 0]] - xf[m.edges[:, 1]], axis=1) / m.edge_rest
+    assert np.percentile(strain, 99) < 1.3 and strain.max() < 3.0
