@@ -49,22 +49,43 @@ pub const FIRST_REACH: i64 = 32;
 /// Side of a coarse-grid cell, in pixels.
 const CELL: usize = 16;
 
+/// No row: the column has no inner pixel on that side.
+const NONE: u32 = u32::MAX;
+
+/// A column's cursor: its nearest inner rows above (< r) and at or below (≥ r) the current
+/// row, and the index of the latter in `Collar::inner_rows`; kept together so that a look-up
+/// that does not move the cursor touches one cache line.
+#[derive(Clone, Copy)]
+struct Cursor {
+    above: u32,
+    below: u32,
+    next: u32,
+}
+
 /// The inner pixels by column, with one cursor per column that only moves down.
 struct Columns<'a> {
     cols: &'a [u32],
     start: &'a [u32],
     rows: &'a [u32],
-    cursor: Vec<u32>,
+    cursor: Vec<Cursor>,
 }
 
 impl<'a> Columns<'a> {
     fn new(collar: &'a Collar) -> Self {
         let n = collar.inner_cols.len();
+        let cursor = collar.inner_start[..n]
+            .iter()
+            .map(|&p| Cursor {
+                above: NONE,
+                below: collar.inner_rows[p as usize],
+                next: p,
+            })
+            .collect();
         Columns {
             cols: &collar.inner_cols,
             start: &collar.inner_start,
             rows: &collar.inner_rows,
-            cursor: collar.inner_start[..n].to_vec(),
+            cursor,
         }
     }
 
@@ -72,23 +93,29 @@ impl<'a> Columns<'a> {
     /// that pixel's row (the upper one on a tie). `r` must not decrease between calls.
     #[inline]
     fn at(&mut self, j: usize, r: u32) -> (i64, i64) {
-        let (lo, hi) = (self.start[j] as usize, self.start[j + 1] as usize);
-        let mut p = self.cursor[j] as usize;
-        while p < hi && self.rows[p] < r {
-            p += 1;
+        let cur = &mut self.cursor[j];
+        if cur.below < r {
+            // Move down: `below` is NONE (u32::MAX) only past the column's last pixel.
+            let hi = self.start[j + 1] as usize;
+            let mut p = cur.next as usize;
+            while p < hi && self.rows[p] < r {
+                p += 1;
+            }
+            cur.above = self.rows[p - 1];
+            cur.below = if p < hi { self.rows[p] } else { NONE };
+            cur.next = p as u32;
         }
-        self.cursor[j] = p as u32;
         let r = i64::from(r);
         // Every column holds an inner pixel, so at least one of the two is finite.
-        let below = if p < hi {
-            i64::from(self.rows[p]) - r
-        } else {
+        let below = if cur.below == NONE {
             i64::MAX
+        } else {
+            i64::from(cur.below) - r
         };
-        let above = if p > lo {
-            r - i64::from(self.rows[p - 1])
-        } else {
+        let above = if cur.above == NONE {
             i64::MAX
+        } else {
+            r - i64::from(cur.above)
         };
         if above <= below {
             (above, r - above)
@@ -173,7 +200,8 @@ impl Grid {
     }
 
     /// The squared distance from (r, x) to the inner pixel kept for its cell: an upper bound
-    /// on the distance to the nearest inner pixel.
+    /// on the distance to the nearest inner pixel. (The smallest over the 3x3 cells around it
+    /// gave no narrower windows on the benchmark's strays, at 9 times the look-ups.)
     fn bound(&self, r: usize, x: usize) -> i64 {
         let (qr, qc) = self.near[(r / CELL) * self.gw + x / CELL]
             .expect("every cell gets an inner pixel when the collar has one");
