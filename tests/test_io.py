@@ -403,3 +403,23 @@ def test_every_writer_gives_files_the_umask_mode(tmp_path, umask):
     save_checkpoint(ckpt, model_name="bifcnet", model_kwargs={},
                     state_dict={"w": torch.ones(2)}, normalization=default_normalization())
     assert _mode(ckpt) == 0o600
+
+
+def test_json_is_written_only_through_the_strict_helpers():
+    """graspsel.io.dumps/write_json are the one way to write JSON: a json.dump(s) elsewhere in
+    the package must at least refuse NaN itself."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "python" / "graspsel"
+    loose = []
+    for path in root.rglob("*.py"):
+        if path.name == "io.py" and path.parent == root:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                    and node.func.attr in ("dump", "dumps")
+                    and getattr(node.func.value, "id", None) == "json"
+                    and not any(k.arg == "allow_nan" for k in node.keywords)):
+                loose.append(f"{path.relative_to(root)}:{node.lineno}")
+    assert loose == [], f"use graspsel.io.dumps / write_json instead of json.dump at {loose}"
