@@ -50,11 +50,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, help="dataset folder written by `graspsel synth`")
     p.add_argument("--grasps", required=True, help="JSON: {scene name: two grasps}")
     p.add_argument("--out", help="write per-scene results here (JSON)")
+    p.add_argument(
+        "--reference",
+        metavar="DIR",
+        help="also score the unfold quality against the scene's reference collar pairs "
+        "(4 extra trials per scene, cached in DIR)",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from graspsel.io import write_json
+    from graspsel.io import dumps, write_json
+    from graspsel.sim.reference import scene_reference
     from graspsel.sim.trial import trial
     from graspsel.synth.dataset import load_scene
 
@@ -73,7 +80,11 @@ def run(args: argparse.Namespace) -> int:
         if len(grasps) != 2:
             results[name] = {"success": False, "failure": f"{len(grasps)} grasp(s), need 2"}
             continue
-        results[name] = trial(load_scene(args.data, name), grasps).to_dict()
+        scene = load_scene(args.data, name)
+        ref = None
+        if args.reference:
+            ref = scene_reference(scene, args.reference)["coverage"]
+        results[name] = trial(scene, grasps, reference_coverage=ref).to_dict()
     n_ok = sum(bool(r["success"]) for r in results.values())
     summary = {
         "trials": len(results),
@@ -84,7 +95,6 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         write_json(args.out, summary)
     else:
-        json.dump(summary, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        sys.stdout.write(dumps(summary) + "\n")
     print(f"graspsel trial: {n_ok}/{len(results)} succeeded", file=sys.stderr)
     return 0
