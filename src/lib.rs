@@ -1,7 +1,10 @@
 //! graspsel's grasp-geometry core: from a collar label mask and a depth image to two grasp poses.
 //!
 //! Pure Rust on `ndarray` views and `nalgebra` types; the Python bindings live in `python/`
-//! behind the `python` cargo feature, so `cargo test` runs without a Python toolchain.
+//! behind the `python` cargo feature, so `cargo test` runs without a Python toolchain. The
+//! library is `graspsel` for Rust users (`use graspsel::select;`); the Python extension built
+//! from it is the module `graspsel._core`. It starts no threads, so it is safe in processes
+//! that fork.
 
 pub mod camera;
 pub mod depth;
@@ -20,5 +23,5 @@ pub use camera::Camera;
 pub use error::{Error, Result};
 pub use flatness::Flatness;
 pub use pose::{GraspPose, RigidTransform};
-pub use select::{select, PixelGrasp, SelectParams, Selection, Side, SideStats};
+pub use select::{grasp_at, select, PixelGrasp, SelectParams, Selection, Side, SideStats};
 pub use work::Work;
