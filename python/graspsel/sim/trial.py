@@ -285,14 +285,15 @@ def jaw_bite(x: np.ndarray, tri: np.ndarray, pose: np.ndarray) -> Bite:
 
     The fingertips go OVERSHOOT past the grasp point along the approach. The cloth between the
     open pads (JAW_OPEN either side of the mid-plane, FINGER_WIDTH wide, FINGER_LENGTH back from
-    the tips) is split into layers (pieces connected between the jaws). The fingertips aim at
-    the layer the grasp point lies on. It is taken when it has a free edge or a fold (two
-    adjacent triangles turned by more than FOLD_ANGLE) between the jaws, where the rear finger
-    can get behind it; a layer with neither spans the jaws like a sheet: the fingers push it
-    away and reach nothing behind it. A layer more than CLOTH_THICKNESS in front of the aimed
-    one that spans the jaws is in the fingers' way: they push it away. Behind the aimed layer,
-    the next one is taken too when it also ends or folds between the jaws (MAX_LAYERS in all).
-    Slivers under MIN_LAYER_AREA at the jaws' corners are brushed past.
+    the tips) is split into layers (pieces connected between the jaws). The fingers meet the
+    layers in order of their mean depth along base x (the direction the robot reaches in);
+    layers within CLOTH_THICKNESS of the front-most one are met together. A layer met is taken
+    when it has a free edge or a fold (two adjacent triangles turned by more than FOLD_ANGLE)
+    between the jaws, where the rear finger can get behind it. When none of the layers met has
+    either, they span the jaws like a sheet: the fingers push them away and reach nothing
+    behind them. The next layer behind is taken too when it also ends or folds between the
+    jaws (MAX_LAYERS in all). Slivers under MIN_LAYER_AREA at the jaws' corners that neither
+    end nor fold there are brushed past.
 
     Args:
         x: (N, 3) vertex positions.
@@ -359,31 +360,28 @@ def jaw_bite(x: np.ndarray, tri: np.ndarray, pose: np.ndarray) -> Bite:
         depth = float(np.mean(pts[inside][comp[pos[t[inside]]] == c, 0]) - p[0])
         layers.append((depth, members, has_edge, has_fold, float(tri_area[members].sum())))
     layers.sort(key=lambda item: item[0])
-    # The layer the fingertips aim at: the one the grasp point lies on (nearest to it).
-    near_sample = np.argmin(np.linalg.norm(pts[inside] - p, axis=1))
-    aim_tri = t[inside][near_sample]
-    aim = next(k for k, item in enumerate(layers) if aim_tri in item[1])
-    aim_depth = layers[aim][0]
+    # The fingers meet the layers in order of depth. Layers side by side (within a cloth
+    # thickness of the front-most one) are met together; a finger gets behind those of them
+    # that end or fold between the jaws. If none does, they are a sheet across the jaws: pushed
+    # away, and nothing behind them is reached. Behind them, the next layer is taken too when it
+    # also ends or folds there (MAX_LAYERS in all).
+    # A sliver that neither ends nor folds between the jaws is brushed past: it is in nobody's
+    # way.
+    solid = [item for item in layers if item[4] >= MIN_LAYER_AREA or item[2] or item[3]]
     taken, kinds = [], set()
-    order = [aim] + [k for k in range(len(layers)) if k != aim and layers[k][0] > aim_depth]
-    blocked = any(
-        layers[k][4] >= MIN_LAYER_AREA
-        and layers[k][0] < aim_depth - CLOTH_THICKNESS
-        and not (layers[k][2] or layers[k][3])
-        for k in range(len(layers))
-        if k != aim
-    )
-    for k in [] if blocked else order:
-        _, members, has_edge, has_fold, a = layers[k]
-        if a < MIN_LAYER_AREA and k != aim:
-            continue  # a sliver at the jaws' corner: brushed past, neither taken nor in the way
-        if not (has_edge or has_fold):
-            break  # a sheet across the jaws: pushed away, and it hides what lies behind
-        taken.append((members, a))
-        kinds |= {"edge"} if has_edge else set()
-        kinds |= {"fold"} if has_fold else set()
-        if len(taken) == MAX_LAYERS:
-            break
+    if solid:
+        front = solid[0][0]
+        group = [item for item in solid if item[0] <= front + CLOTH_THICKNESS]
+        behind = [item for item in solid if item[0] > front + CLOTH_THICKNESS]
+        order = [item for item in group if item[2] or item[3]]
+        if order and behind:
+            order.append(behind[0])
+        for _, members, has_edge, has_fold, a in order:
+            if not (has_edge or has_fold) or len(taken) == MAX_LAYERS:
+                break
+            taken.append((members, a))
+            kinds |= {"edge"} if has_edge else set()
+            kinds |= {"fold"} if has_fold else set()
     if not taken:
         return Bite(empty, 0.0, 0, "pushed away")
     members = np.concatenate([m for m, _ in taken])
