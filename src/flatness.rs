@@ -96,7 +96,7 @@ fn window_sums(
     // Per column of the outer pixels' range, the sums over the window's rows.
     let mut column = vec![[0i64; PLANES]; c_max - c_min + 1];
     let (mut next_in, mut next_out) = (0usize, 0usize);
-    for (r, ks) in &rows {
+    for (r, ks) in rows {
         // Rows r − radius ..= r + radius enter, rows above leave.
         while next_in < rows.len() && rows[next_in].0 <= r.saturating_add(radius) {
             for k in rows[next_in].1.clone() {
@@ -173,12 +173,27 @@ pub fn flatness_grid(
     let scale = (2.0f64).powi(shift);
     // Truncation (one instruction, unlike round's libm call) errs by < 2^-shift per term.
     let fixed = |x: f64| (x * scale) as i64;
+    let value = |o: &Offset| {
+        let (c, s) = o.unit();
+        let a = c * s;
+        [1, fixed(c), fixed(s), fixed(a), fixed(a * a)]
+    };
+    // A collar's offsets are few distinct small vectors: each short one is computed once
+    // (count 0 marks an empty slot), which saves most of the square roots and divisions.
+    const SHORT: i32 = 16;
+    const SIDE: usize = 2 * SHORT as usize + 1;
+    let mut memo = vec![[0i64; PLANES]; SIDE * SIDE];
     let values: Vec<Sums> = offsets
         .iter()
         .map(|o| {
-            let (c, s) = o.unit();
-            let a = c * s;
-            [1, fixed(c), fixed(s), fixed(a), fixed(a * a)]
+            if o.du.abs() > SHORT || o.dv.abs() > SHORT {
+                return value(o);
+            }
+            let slot = &mut memo[(o.dv + SHORT) as usize * SIDE + (o.du + SHORT) as usize];
+            if slot[0] == 0 {
+                *slot = value(o);
+            }
+            *slot
         })
         .collect();
     let mut out = vec![None; collar.n_outer];

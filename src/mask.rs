@@ -28,6 +28,8 @@ pub struct Collar {
     pub inner_rows: Vec<u32>,
     pub n_outer: usize,
     pub n_inner: usize,
+    /// Runs of `outer` that share a row, by row.
+    rows: Vec<(usize, std::ops::Range<usize>)>,
     /// Mean (u, v) of outer and inner pixels in image coordinates; `None` when both are empty.
     pub centre: Option<(f64, f64)>,
 }
@@ -120,6 +122,7 @@ impl Collar {
         }
         Ok(Collar {
             shape: (h, w),
+            rows: runs(&outer_px),
             outer: outer_px,
             inner_cols,
             inner_start,
@@ -138,15 +141,20 @@ impl Collar {
     }
 
     /// Runs of outer pixels that share a row: (row, range of indices into `outer`), by row.
-    pub fn outer_rows(&self) -> Vec<(usize, std::ops::Range<usize>)> {
-        let mut runs = Vec::new();
-        let mut begin = 0;
-        for k in 1..=self.n_outer {
-            if k == self.n_outer || self.outer[k].0 != self.outer[begin].0 {
-                runs.push((self.outer[begin].0 as usize, begin..k));
-                begin = k;
-            }
-        }
-        runs
+    pub fn outer_rows(&self) -> &[(usize, std::ops::Range<usize>)] {
+        &self.rows
     }
+}
+
+/// [`Collar::outer_rows`] of a row-major list.
+fn runs(outer: &[(u32, u32)]) -> Vec<(usize, std::ops::Range<usize>)> {
+    let mut runs = Vec::new();
+    let mut begin = 0;
+    for k in 1..=outer.len() {
+        if k == outer.len() || outer[k].0 != outer[begin].0 {
+            runs.push((outer[begin].0 as usize, begin..k));
+            begin = k;
+        }
+    }
+    runs
 }

@@ -388,7 +388,7 @@ pub fn outward_offsets(collar: &Collar, work: &mut Work) -> Option<Vec<Offset>> 
     let mut grid: Option<Grid> = None;
     let mut scratch = Scratch::default();
     let (mut queries, mut second, mut left) = (Vec::new(), Vec::new(), Vec::new());
-    for (r, ks) in collar.outer_rows() {
+    for (r, ks) in collar.outer_rows().iter().cloned() {
         queries.clear();
         let first = (FIRST_REACH * FIRST_REACH, FIRST_REACH);
         queries.extend(ks.map(|k| (k, i64::from(collar.outer[k].1), first.0, first.1)));
