@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -33,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from graspsel.checkpoint import load_checkpoint
-    from graspsel.io import write_json
+    from graspsel.io import dumps, write_json
     from graspsel.models import create
     from graspsel.segmenter import NormalizedModel
     from graspsel.train.config import defaults, merge
@@ -74,8 +73,8 @@ def run(args: argparse.Namespace) -> int:
                                           "frames": len(dataset),
                                           "confusion_matrix": cm.matrix.tolist()})
     if args.json:
-        json.dump(scores, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        # Classes absent from both prediction and labels have IoU None, so strict JSON holds.
+        sys.stdout.write(dumps(scores) + "\n")
     else:
         def pct(v: float | None) -> str:
             return "  n/a" if v is None else f"{100 * v:6.2f}"
