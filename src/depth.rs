@@ -53,6 +53,23 @@ pub fn neighbour_depth<D: DepthSample>(
     let (h, w) = depth.dim();
     let mut sum = 0.0;
     let mut n = 0u32;
+    // Interior pixels of a contiguous image: four slice reads instead of four 2-D index
+    // computations. The order (up, down, left, right) is the general path's, so both give
+    // the same bits.
+    if let (true, Some(s)) = (
+        row > 0 && row + 1 < h && col > 0 && col + 1 < w,
+        depth.as_slice(),
+    ) {
+        let i = row * w + col;
+        for v in [s[i - w], s[i + w], s[i - 1], s[i + 1]] {
+            if let Some(z) = v.metres(scale) {
+                sum += z;
+                n += 1;
+            }
+        }
+        let z = sum / f64::from(n);
+        return (n > 0 && z.is_finite()).then_some(z);
+    }
     let mut take = |r: usize, c: usize| {
         if let Some(z) = depth[[r, c]].metres(scale) {
             sum += z;
