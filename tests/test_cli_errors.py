@@ -284,6 +284,8 @@ def test_synth_refuses_to_extend_a_dataset_made_with_other_options(tmp_path, cap
     assert main(["synth", "--out", str(out), "--count", "2", "--size", "32", "48",
                  "--drape-steps", "2", "--no-progress"]) == 0
     assert sorted(p.name for p in (out / "meta").iterdir()) == ["000000.json", "000001.json"]
+    assert _synth(out / "train.txt") == 2
+    assert "--out: " in capsys.readouterr().err
     # A dataset written before dataset.json existed is judged by its scenes' own JSON.
     (out / "dataset.json").unlink()
     assert _synth(out, "--drape-steps", "3") == 2

@@ -115,6 +115,8 @@ def write_dataset(
     if not 0.0 <= train_fraction <= 1.0:
         raise ValueError(f"train_fraction must be in [0, 1], got {train_fraction}")
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"--out: {out}: is a file, not a dataset folder")
     options = generation_options(seed, size, drape_steps)
     _check_same_options(out, options)
     out.mkdir(parents=True, exist_ok=True)
