@@ -230,9 +230,15 @@ impl Scratch {
     /// (d², row, column) order: segment k covers `t[k]..t[k + 1]` and is won by site `s[k]`.
     fn envelope(&mut self, x0: i64, x_end: i64) {
         let sites = &self.sites;
-        let key = |x: i64, j: usize| {
-            let Site { pos, g, row } = sites[j];
-            ((x - pos) * (x - pos) + g * g, row, pos)
+        let d2 = |x: i64, j: usize| {
+            let Site { pos, g, .. } = sites[j];
+            (x - pos) * (x - pos) + g * g
+        };
+        // Site b (right of site a) wins at x under (d², row, column): the column never
+        // favours b, so only a smaller d², or an equal one with a smaller row, does.
+        let beats = |x: i64, b: usize, a: usize| {
+            let (db, da) = (d2(x, b), d2(x, a));
+            db < da || (db == da && sites[b].row < sites[a].row)
         };
         // First x at which site b (right of a) beats site a.
         let start = |a: usize, b: usize| {
@@ -266,7 +272,7 @@ impl Scratch {
         for b in 1..sites.len() {
             loop {
                 let q = s.len() - 1;
-                if key(t[q], b) < key(t[q], s[q]) {
+                if beats(t[q], b, s[q]) {
                     if q == 0 {
                         s[0] = b;
                         break;
