@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import sys
 import warnings
@@ -10,6 +11,7 @@ from pathlib import Path
 from typing import Any, Dict, Sequence, Tuple, Union
 
 from graspsel._optional import require
+from graspsel.io import atomic_write
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -76,6 +78,9 @@ def export_onnx(
     path = Path(path)
     device = next(module.parameters()).device
     rgb, depth = example_inputs(module, height, width)
+    # Exported into memory and written once, atomically: a failed or interrupted export never
+    # leaves a half-written .onnx where a deployment would pick it up.
+    buffer = io.BytesIO()
     dynamic = {"rgb": {0: "batch", 2: "height", 3: "width"}}
     dynamic["depth"] = {0: "batch", 2: "height", 3: "width"}
     dynamic["logits"] = {0: "batch", 2: "height", 3: "width"}
@@ -97,7 +102,7 @@ def export_onnx(
                 torch.onnx.export(
                     module,
                     (rgb.to(device), depth.to(device)),
-                    str(path),
+                    buffer,
                     input_names=list(INPUT_NAMES),
                     output_names=list(OUTPUT_NAMES),
                     dynamic_axes=dynamic,
@@ -107,22 +112,24 @@ def export_onnx(
                 )
     finally:
         module.train(was_training)
-    _fix_class_dim(path, module.num_classes)
+    graph = _fix_class_dim(buffer.getvalue(), module.num_classes)
+    with atomic_write(path) as handle:
+        handle.write(graph)
     return path
 
 
-def _fix_class_dim(path: Path, num_classes: int) -> None:
-    """Write the number of classes into the output shape.
+def _fix_class_dim(serialized: bytes, num_classes: int) -> bytes:
+    """Write the number of classes into the output shape of a serialised ONNX model.
 
     The exporter names the class axis after the final Resize node although it is fixed;
     a concrete value tells consumers (TensorRT, onnxruntime's shape checks) what to expect.
     """
     onnx = require("onnx")
-    model = onnx.load(str(path))
+    model = onnx.load_from_string(serialized)
     dim = model.graph.output[0].type.tensor_type.shape.dim[1]
     dim.Clear()
     dim.dim_value = num_classes
-    onnx.save(model, str(path))
+    return model.SerializeToString()
 
 
 def export_program(segmenter: Any, path: PathLike, *, max_size: int = 4096) -> Path:
@@ -152,7 +159,8 @@ def export_program(segmenter: Any, path: PathLike, *, max_size: int = 4096) -> P
             dynamic_shapes={"rgb": dims, "depth": dims},
         )
     path = Path(path)
-    torch.export.save(program, str(path))
+    with atomic_write(path) as handle:
+        torch.export.save(program, handle)
     return path
 
 
