@@ -239,8 +239,12 @@ def test_cli_reads_a_bag_and_writes_json_lines_and_a_pose_bag(tmp_path, monkeypa
     monkeypatch.setattr(grasp_cmd, "_segmenter", lambda args: CollarSegmenter())
     out, poses = tmp_path / "g.jsonl", tmp_path / "poses.bag"
     rc = cli.main(["grasp", "--bag", str(path), "--rgb-topic", RGB_T, "--depth-topic", DEPTH_T,
-                   "--camera-info-topic", INFO_T, "--out", str(out), "--out-bag", str(poses)])
+                   "--camera-info-topic", INFO_T, "--out", str(out), "--out-bag", str(poses),
+                   "--overlay-dir", str(tmp_path / "pics")])
     assert rc == 0, capsys.readouterr().err
+    # A picture for each frame that had depth (frame 2 had none).
+    assert sorted(p.name for p in (tmp_path / "pics").iterdir()) == [
+        "frame_000000.png", "frame_000001.png"]
     lines = [json.loads(s) for s in out.read_text().splitlines()]
     assert [d["frame"] for d in lines] == [0, 1, 2]
     assert lines[2]["grasps"] == [] and lines[2]["skipped"].startswith("no depth image")

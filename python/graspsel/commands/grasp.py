@@ -51,6 +51,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(default: standard output)")
     p.add_argument("--overlay", help="single frame: write a picture of the predicted mask "
                    "with the grasps")
+    p.add_argument("--overlay-dir", help="with --bag: write each frame's picture here as "
+                   "frame_NNNNNN.png (NNNNNN: the frame's index on --rgb-topic)")
     p.set_defaults(func=run)
 
 
@@ -129,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
     bag_only = [f for f, v in (("--rgb-topic", args.rgb_topic), ("--depth-topic",
                                args.depth_topic), ("--camera-info-topic",
                                args.camera_info_topic), ("--out-bag", args.out_bag),
-                               ("--max-dt", args.max_dt)) if v is not None]
+                               ("--max-dt", args.max_dt), ("--overlay-dir",
+                               args.overlay_dir)) if v is not None]
     if bag_only:
         raise ValueError(f"{bag_only[0]}: only with --bag")
     return _run_files(args)
@@ -219,6 +222,12 @@ def _run_bag(args: argparse.Namespace) -> int:
         raise ValueError(f"--max-dt: must be non-negative seconds, got {args.max_dt}")
     if args.out:
         check_output(args.out, "--out")
+    overlay_dir = None
+    if args.overlay_dir:
+        overlay_dir = Path(args.overlay_dir)
+        if overlay_dir.exists() and not overlay_dir.is_dir():
+            raise ValueError(f"--overlay-dir: {overlay_dir}: exists and is not a folder")
+        check_output(overlay_dir / "frame_000000.png", "--overlay-dir")
     camera = T = file_scale = size = None
     if args.camera:
         camera, T, file_scale, size = _camera_file(args)
@@ -265,6 +274,13 @@ def _run_bag(args: argparse.Namespace) -> int:
                                 camera=None if cam is None else cam.to_dict(),
                                 **result.to_dict())
                     n_two += len(result.grasps) == 2
+                    if overlay_dir is not None:
+                        from graspsel.overlay import write_overlay
+
+                        write_overlay(overlay_dir / f"frame_{frame.index:06d}.png",
+                                      result.mask, result.grasps, background=frame.rgb,
+                                      camera=cam, T_base_camera=T,
+                                      title=f"frame {frame.index}: predicted mask")
                     if writer is not None:
                         for g in result.grasps:
                             writer.write(frame.stamp, g)
