@@ -22,10 +22,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import sys
 import time
+from pathlib import Path
 from typing import Any, Callable, Dict, List
 
 import torch
@@ -35,18 +35,14 @@ from torch import nn
 from graspsel.augment import AdversarialAugmenter, EMATeacher, frozen
 from graspsel.labels import IGNORE_INDEX
 
+# Run as a script: the repository root makes `benchmarks` importable.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.machine import cpu_name
+
 CASES = ("tiny", "240x320")  # any HxW works too, e.g. 120x160
 
 
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _sync(device: torch.device) -> None:

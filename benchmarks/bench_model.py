@@ -22,10 +22,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import sys
 import time
+from pathlib import Path
 from typing import Any, Callable, Dict, List
 
 import torch
@@ -33,21 +33,16 @@ from torch import nn
 
 from graspsel import models
 
+# Run as a script: the repository root makes `benchmarks` importable.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.machine import cpu_name
+
 VARIANTS = ("deeplabv3plus_rgb", "stacking", "bifcnet")
 TARGET_OVERHEAD_PCT = 15.0
 TARGET_GPU_FPS = 30.0  # BiFCNet-ResNet-101, 750x750, float16 (issue 4)
 
 
-def cpu_name() -> str:
-    """The CPU model from /proc/cpuinfo where there is one (platform.processor() is often "")."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def parse_args(argv: List[str] | None = None) -> argparse.Namespace:

@@ -27,18 +27,10 @@ from tiny_dataset import (  # noqa: E402
     ROOT,
     TINY,
     check_resume_is_exact,
+    one_torch_thread,  # noqa: F401 (an autouse fixture: one torch thread per test)
     train_tiny,
     write_tiny_dataset,
 )
-
-
-@pytest.fixture(autouse=True)
-def _threads():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-    torch.use_deterministic_algorithms(False)
 
 
 @pytest.fixture(scope="module")

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from graspsel.labels import BACKGROUND, CLOTH, INNER_EDGE, OUTER_EDGE
 
@@ -104,3 +105,16 @@ def check_resume_is_exact(data: Path, tmp_path: Path, mode: str) -> None:
         assert (tmp_path / "full" / "grids" / "epoch_002.png").is_file()
     # And the second epoch did train.
     assert not same_state(first["state_dict"], b["state_dict"])
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One torch thread and deterministic mode reset afterwards: training tests compare
+    weights bit for bit, and 2 cores are shared with the rest of the suite."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+    torch.use_deterministic_algorithms(False)
