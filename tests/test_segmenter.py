@@ -379,3 +379,38 @@ def test_segmenter_default_loads_a_file_at_the_default_path(monkeypatch, ckpt):
     seg = Segmenter.default(device="cpu")
     rgb, depth = frame()
     assert seg.predict(rgb, depth, depth_scale=0.001).shape == rgb.shape[:2]
+
+
+def test_segmenter_shipped_model_segments_a_synthetic_scene():
+    """The shipped weights load and segment a fresh synthetic scene well above chance."""
+    pytest.importorskip("scipy")  # the scene generator's cloth simulation
+    from graspsel.segmenter import default_weights_path
+    from graspsel.synth import generate_scene
+
+    path = default_weights_path()
+    assert path.is_file(), f"{path} does not ship"
+    assert path.stat().st_size <= 25 * 2**20
+    seg = Segmenter.default(device="cpu")
+    assert seg.normalization["depth_scale"] == 0.001
+    # A seed the dataset writer never uses (it seeds scene i of dataset s with [s, i]).
+    scene = generate_scene(424242, size=(480, 640))
+    pred = seg.predict(scene.rgb, scene.depth)  # uint16 mm, the file's depth_scale
+    assert pred.shape == scene.label.shape and pred.dtype == np.uint8
+    valid = scene.label != 255
+    iou = []
+    for k in range(4):
+        inter = np.sum((pred == k) & (scene.label == k) & valid)
+        union = np.sum(((pred == k) | (scene.label == k)) & valid)
+        iou.append(inter / max(union, 1))
+    print("IoU background, outer, inner, cloth:", np.round(iou, 3))
+    # Far above what an untrained or constant model gives (outer edge 0, cloth < 0.2, mIoU
+    # < 0.25), with a margin below what the shipped model scores on this scene (see the
+    # printed line; docs/model-card.md has the held-out averages).
+    assert iou[0] > 0.95 and iou[3] > 0.75
+    assert iou[1] > 0.1 and iou[2] > 0.1
+    assert np.mean(iou) > 0.45
+    import graspsel
+
+    grasps = graspsel.select(pred, scene.depth, camera=scene.camera,
+                             T_base_camera=scene.T_base_camera)
+    assert len(grasps) >= 1
