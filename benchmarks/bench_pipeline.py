@@ -39,8 +39,16 @@ def load_model(checkpoint: str | None, seed: int) -> tuple[object, dict]:
     if checkpoint:
         return Segmenter.from_checkpoint(checkpoint, device="cpu"), {"checkpoint": checkpoint}
     try:
+        import hashlib
+
+        from graspsel.segmenter import default_weights_path
+
         seg = Segmenter.default(device="cpu")
-        return seg, {"shipped_model": str(getattr(seg, "path", "Segmenter.default()"))}
+        path = default_weights_path()
+        return seg, {"shipped_model": str(path), "bytes": path.stat().st_size,
+                     "sha256": hashlib.sha256(path.read_bytes()).hexdigest()[:16],
+                     "architecture": {"name": seg.module.model.registry_name,
+                                      **seg.module.model.registry_kwargs}}
     except (AttributeError, FileNotFoundError) as exc:
         from graspsel.checkpoint import default_normalization
         from graspsel.models import create
