@@ -26,7 +26,7 @@ data:
   val_split: val
   workers: 0
 train:
-  epochs: 10
+  epochs: 33
   batch_size: 4
   lr: 0.02
   momentum: 0.9
