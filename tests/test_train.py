@@ -283,3 +283,21 @@ def test_rgb_only_model_trains_without_depth_folder(tmp_path):
     assert load_checkpoint(tmp_path / "run" / "best.pt")["normalization"]["depth_mean"] == [0.0]
     with pytest.raises(ValueError, match=r"data\.modality"):
         train_tiny(data, tmp_path / "run2", "data.modality=none", "train.epochs=1")
+
+
+def test_resume_with_a_longer_schedule_trains_at_the_new_rate(data, tmp_path):
+    # A finished 1-epoch run ends with lr 0; resumed with 2 epochs, its second epoch must start
+    # at the rate the 2-epoch schedule gives there, not at the finished schedule's 0.
+    from graspsel.checkpoint import load_checkpoint
+    from graspsel.train import load_config, main
+
+    train_tiny(data, tmp_path / "run", "train.epochs=1", "train.warmup_iters=0")
+    first = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert first["optimizer"]["param_groups"][0]["lr"] == 0.0
+    config = load_config(None, ["train.epochs=2"], base=first["config"])
+    main(config, data, tmp_path / "run", resume=tmp_path / "run" / "last.pt")
+    rows = load_checkpoint(tmp_path / "run" / "last.pt")["history"]
+    lr0 = first["config"]["train"]["lr"]
+    # Poly decay halfway through a 2-epoch schedule: lr0 * 0.5 ** power.
+    expected = lr0 * 0.5 ** first["config"]["train"]["poly_power"]
+    assert rows[1]["lr"] == pytest.approx(expected, rel=1e-9)

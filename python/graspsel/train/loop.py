@@ -643,6 +643,12 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
                                      "last.pt written by graspsel train")
             optimizer.load_state_dict(ckpt["optimizer"])
             scheduler.load_state_dict(ckpt["scheduler"])
+            # The optimiser's saved lr belongs to the saved schedule; a resume with a longer
+            # --epochs has a new horizon, so set the lr the schedule gives now (for an
+            # unchanged schedule this is the same value, so exact resume is unaffected).
+            for group, base, factor in zip(optimizer.param_groups, scheduler.base_lrs,
+                                           scheduler.lr_lambdas):
+                group["lr"] = base * factor(scheduler.last_epoch)
             if ckpt.get("scaler"):
                 scaler.load_state_dict(ckpt["scaler"])
             if augmenter is not None:
