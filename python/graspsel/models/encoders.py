@@ -149,25 +149,37 @@ class ResNetEncoder(nn.Module):
             else:
                 unexpected.append(key)
                 continue
-            if key == "conv1.weight" and value.shape[1] != self.in_channels:
-                if self.in_channels == 1 and value.shape[1] == 3:
-                    value = value.sum(dim=1, keepdim=True)
-                else:
-                    raise ValueError(
-                        f"conv1.weight has {value.shape[1]} input channels; cannot initialise "
-                        f"a {self.in_channels}-channel stem from it"
-                    )
+            if key == "conv1.weight":
+                value = _stem_kernel(key, value, self.in_channels)
             mapped[new_key] = value
-        if unexpected:
-            raise ValueError(
-                f"not a torchvision ResNet state dict: unexpected keys {unexpected[:5]}"
-            )
-        try:
-            self.load_state_dict(mapped, strict=True)
-        except RuntimeError as exc:
-            raise ValueError(
-                f"the state dict does not fit a {self.backbone} encoder: {exc}"
-            ) from None
+        _load_mapped(self, mapped, unexpected, "ResNet", self.backbone)
+
+
+def _stem_kernel(key: str, value: Tensor, in_channels: int) -> Tensor:
+    """A torchvision first-layer kernel for a stem with ``in_channels`` inputs: summed over
+    its RGB inputs for a 1-channel (depth) stem, so a grey image gives the same response."""
+    if value.shape[1] == in_channels:
+        return value
+    if in_channels == 1 and value.shape[1] == 3:
+        return value.sum(dim=1, keepdim=True)
+    raise ValueError(
+        f"{key} has {value.shape[1]} input channels; cannot initialise a {in_channels}-channel "
+        "stem from it"
+    )
+
+
+def _load_mapped(
+    module: nn.Module, mapped: Dict[str, Tensor], unexpected: List[str], family: str, name: str
+) -> None:
+    """Load renamed torchvision weights strictly, with errors that say what did not fit."""
+    if unexpected:
+        raise ValueError(
+            f"not a torchvision {family} state dict: unexpected keys {unexpected[:5]}"
+        )
+    try:
+        module.load_state_dict(mapped, strict=True)
+    except RuntimeError as exc:
+        raise ValueError(f"the state dict does not fit a {name} encoder: {exc}") from None
 
 
 def read_torchvision_weights(path: PathLike) -> Dict[str, Tensor]:
@@ -254,25 +266,10 @@ class MobileNetV3Encoder(nn.Module):
             if not groups:
                 continue  # features.16, the dropped 960-channel convolution
             prefix = "stem" if groups[0] == 0 else f"stages.{groups[0] - 1}"
-            if key == "features.0.0.weight" and value.shape[1] != self.in_channels:
-                if self.in_channels == 1 and value.shape[1] == 3:
-                    value = value.sum(dim=1, keepdim=True)
-                else:
-                    raise ValueError(
-                        f"features.0.0.weight has {value.shape[1]} input channels; cannot "
-                        f"initialise a {self.in_channels}-channel stem from it"
-                    )
+            if key == "features.0.0.weight":
+                value = _stem_kernel(key, value, self.in_channels)
             mapped[f"{prefix}.{index}.{tail}"] = value
-        if unexpected:
-            raise ValueError(
-                f"not a torchvision MobileNetV3 state dict: unexpected keys {unexpected[:5]}"
-            )
-        try:
-            self.load_state_dict(mapped, strict=True)
-        except RuntimeError as exc:
-            raise ValueError(
-                f"the state dict does not fit a mobilenet_v3_large encoder: {exc}"
-            ) from None
+        _load_mapped(self, mapped, unexpected, "MobileNetV3", "mobilenet_v3_large")
 
 
 Encoder = Union[ResNetEncoder, MobileNetV3Encoder]
