@@ -19,6 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+# Run as a script: the repository root makes `benchmarks` importable.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.baselines.random_grasps import random_grasps
+
 REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real"
 # (file, metres per unit) of the real raw frames.
 REAL_FRAMES = {
@@ -75,33 +80,6 @@ def real_stats() -> dict[str, dict[str, float]]:
         err = np.abs(r[ok] - f[ok]) * 1000.0
         out["nyu_rcnn_raw"]["raw_vs_filled_mm"] = float(np.median(err))
         out["nyu_rcnn_raw"]["raw_vs_filled_mm_per_m2"] = float(np.median(err / f[ok] ** 2))
-    return out
-
-
-def random_grasps(scene, rng, classes):
-    """One random pixel of ``classes`` per side of the collar centre, with its outward
-    direction: towards the nearest inner-edge pixel reversed for outer-edge points (as the
-    selection computes it), away from the collar centre for other cloth."""
-    lab = scene.label
-    collar = np.argwhere((lab == 1) | (lab == 2))
-    if len(collar) == 0:
-        return None
-    cv, cu = collar.mean(axis=0)
-    inner = np.argwhere(lab == 2)
-    out = []
-    for left in (True, False):
-        cand = np.argwhere(np.isin(lab, classes))
-        cand = cand[cand[:, 1] < cu] if left else cand[cand[:, 1] >= cu]
-        if len(cand) == 0:
-            return None
-        r, c = cand[rng.integers(len(cand))]
-        if tuple(classes) == (1,) and len(inner):
-            q = inner[np.argmin(((inner - [r, c]) ** 2).sum(axis=1))]
-            du, dv = c - q[1], r - q[0]
-        else:
-            du, dv = c - cu, r - cv
-        n = float(np.hypot(du, dv)) or 1.0
-        out.append((float(c), float(r), du / n, dv / n))
     return out
 
 

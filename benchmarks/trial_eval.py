@@ -22,6 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
+# Run as a script: the repository root makes `benchmarks` importable.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.baselines.random_grasps import random_grasps
+
 # Held-out scenes: scene i is scene_seed(EVAL_DATASET_SEED, i), a stream no training set of
 # this project uses (those use dataset seed 0 and its indices).
 EVAL_DATASET_SEED = 10_000
@@ -56,35 +61,6 @@ def mcnemar(a: list[bool], b: list[bool]) -> dict[str, float | int]:
     return {"only_first": only_a, "only_second": only_b, "p": p}
 
 
-def _random_pixel(scene, rng, classes, need_depth):
-    """One random pixel of ``classes`` per side of the collar's centre column, with its outward
-    direction (away from the nearest inner-edge pixel for outer-edge points, away from the
-    collar's centre otherwise)."""
-    from graspsel.labels import INNER_EDGE, OUTER_EDGE
-
-    lab = scene.label
-    collar = np.argwhere((lab == OUTER_EDGE) | (lab == INNER_EDGE))
-    inner = np.argwhere(lab == INNER_EDGE)
-    if len(collar) == 0:
-        return None
-    cv, cu = collar.mean(axis=0)
-    cand_all = np.argwhere(np.isin(lab, classes) & ((scene.depth > 0) if need_depth else True))
-    out = []
-    for left in (True, False):
-        cand = cand_all[cand_all[:, 1] < cu] if left else cand_all[cand_all[:, 1] >= cu]
-        if len(cand) == 0:
-            return None
-        r, c = cand[rng.integers(len(cand))]
-        if tuple(classes) == (OUTER_EDGE,) and len(inner):
-            q = inner[np.argmin(((inner - [r, c]) ** 2).sum(axis=1))]
-            du, dv = c - q[1], r - q[0]
-        else:
-            du, dv = c - cu, r - cv
-        n = float(np.hypot(du, dv)) or 1.0
-        out.append((float(c), float(r), du / n, dv / n))
-    return out
-
-
 def _as_tuples(grasps):
     return [(float(g.pixel[0]), float(g.pixel[1]), *map(float, g.direction)) for g in grasps]
 
@@ -111,9 +87,9 @@ def run_scene(index: int, size: tuple[int, int], cache: Path) -> dict:
             s.label, s.depth, camera=s.camera, T_base_camera=s.T_base_camera, flatness=flat
         )
         grasps[f"select_{flat}"] = _as_tuples(g) if len(g) == 2 else None
-    grasps["random_outer_edge"] = _random_pixel(s, rng, (OUTER_EDGE,), need_depth=False)
-    grasps["random_outer_edge_with_depth"] = _random_pixel(s, rng, (OUTER_EDGE,), need_depth=True)
-    grasps["random_cloth"] = _random_pixel(s, rng, (CLOTH,), need_depth=False)
+    grasps["random_outer_edge"] = random_grasps(s, rng, (OUTER_EDGE,))
+    grasps["random_outer_edge_with_depth"] = random_grasps(s, rng, (OUTER_EDGE,), need_depth=True)
+    grasps["random_cloth"] = random_grasps(s, rng, (CLOTH,))
     trials = {}
     for name, gr in grasps.items():
         if gr is None:
