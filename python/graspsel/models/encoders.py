@@ -74,7 +74,21 @@ def _dilate_basic_stage(stage: nn.Sequential, dilation: int = 2) -> None:
             conv.padding = (dilation, dilation)
 
 
-class ResNetEncoder(nn.Module):
+class _StagedEncoder(nn.Module):
+    """A stem and a ModuleList of stages; ``forward`` returns every stage's output, stem first,
+    which is the list the decoders and the two-branch models take."""
+
+    stem: nn.Module
+    stages: nn.ModuleList
+
+    def forward(self, x: Tensor) -> List[Tensor]:
+        features = [self.stem(x)]
+        for stage in self.stages:
+            features.append(stage(features[-1]))
+        return features
+
+
+class ResNetEncoder(_StagedEncoder):
     """A torchvision ResNet cut into a stem and four stages, the last one dilated.
 
     ``forward`` returns ``[stem, stage1, stage2, stage3, stage4]`` at strides 2, 4, 8, 16, 16;
@@ -118,12 +132,6 @@ class ResNetEncoder(nn.Module):
                 net.layer4,
             ]
         )
-
-    def forward(self, x: Tensor) -> List[Tensor]:
-        features = [self.stem(x)]
-        for stage in self.stages:
-            features.append(stage(features[-1]))
-        return features
 
     def load_torchvision_state_dict(self, state_dict: Mapping[str, Tensor]) -> None:
         """Load a torchvision ResNet state dict (``fc.*`` is ignored).
@@ -202,7 +210,7 @@ def read_torchvision_weights(path: PathLike) -> Dict[str, Tensor]:
     return data
 
 
-class MobileNetV3Encoder(nn.Module):
+class MobileNetV3Encoder(_StagedEncoder):
     """torchvision's MobileNetV3-Large (dilated, output stride 16) as a stem and four stages.
 
     The same interface as :class:`ResNetEncoder`: ``forward`` returns ``[stem, stage1..4]`` at
@@ -237,12 +245,6 @@ class MobileNetV3Encoder(nn.Module):
         ]
         self.stem = groups[0]
         self.stages = nn.ModuleList(groups[1:])
-
-    def forward(self, x: Tensor) -> List[Tensor]:
-        features = [self.stem(x)]
-        for stage in self.stages:
-            features.append(stage(features[-1]))
-        return features
 
     def load_torchvision_state_dict(self, state_dict: Mapping[str, Tensor]) -> None:
         """Load a torchvision MobileNetV3-Large state dict (``classifier.*``, ``features.16``
