@@ -251,16 +251,19 @@ def main(argv: List[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     # Other processes on the machine inflate CPU timings; record how busy it was.
     load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    machine = {
+        "load_average_1min_before": load_before,
+        "device": str(device),
+        "device_name": (
+            torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name()
+        ),
+        "cpu_threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+    }
     if args.shipped:
         out_shipped = {
             "benchmark": "bench_model --shipped",
-            "load_average_1min_before": load_before,
-            "device": str(device),
-            "device_name": (
-                torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name()
-            ),
-            "cpu_threads": torch.get_num_threads(),
-            "torch": torch.__version__,
+            **machine,
             "size_hw": list(args.size),
             "repeats": args.repeats,
             "result": bench_shipped(args, device),
@@ -275,13 +278,7 @@ def main(argv: List[str] | None = None) -> int:
     ]
     out = {
         "benchmark": "bench_model",
-        "load_average_1min_before": load_before,
-        "device": str(device),
-        "device_name": (
-            torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name()
-        ),
-        "cpu_threads": torch.get_num_threads(),
-        "torch": torch.__version__,
+        **machine,
         "dtype": "float16" if args.half else "float32",
         "size_hw": list(args.size),
         "batch": 1,
