@@ -245,7 +245,8 @@ class FolderDataset(_dataset_base()):  # type: ignore[misc]
             raise IndexError(f"index {index} out of range for {len(self)} frames")
         sample, _ = read_frame(self.root, self.names[index], modality=self.modality)
         if self.num_classes is not None:
-            values = np.unique(sample["label"])
+            # Counting beats np.unique's sort on every frame of every epoch (uint8 labels).
+            values = np.flatnonzero(np.bincount(sample["label"].ravel(), minlength=256))
             bad = values[(values >= self.num_classes) & (values != IGNORE_INDEX)]
             if bad.size:
                 raise ValueError(f"data: label/{sample['name']}.png holds {bad.tolist()}; "
