@@ -29,6 +29,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--drape-steps", type=int, default=90, help="cloth-simulation steps of 1/60 s per scene"
     )
+    p.add_argument(
+        "--train-fraction",
+        type=float,
+        default=None,
+        help="share of the scenes (the first ones) listed in train.txt, the rest in test.txt "
+        "(default 150/350, the paper's split)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -40,6 +47,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--count must be non-negative, got {args.count}")
     if min(args.size) < 16:
         raise ValueError(f"--size must be at least 16 16, got {args.size[0]} {args.size[1]}")
+    extra = {}
+    if args.train_fraction is not None:
+        if not 0.0 <= args.train_fraction <= 1.0:
+            raise ValueError(f"--train-fraction must be in [0, 1], got {args.train_fraction}")
+        extra["train_fraction"] = args.train_fraction
     split = write_dataset(
         args.out,
         args.count,
@@ -48,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         drape_steps=args.drape_steps,
         progress=not args.no_progress,
+        **extra,
     )
     print(
         f"graspsel synth: {args.count} scene(s) in {args.out} "
