@@ -234,6 +234,66 @@ def test_notes_say_why_a_frame_has_no_grasps(scene):
     assert r.grasps == [] and "lack depth" in r.note and "no valid depth" in r.note
 
 
+
+class UnsureLeft(FixedMask):
+    """FixedMask whose outer-edge probability is 0.3 left of ``column`` (inner edge second)."""
+
+    def __init__(self, mask: np.ndarray, column: int) -> None:
+        super().__init__(mask)
+        self.column = column
+
+    def predict(self, rgb, depth, *, return_probs=False):
+        mask, probs = super().predict(rgb, depth, return_probs=True)
+        probs = probs.copy()
+        unsure = (mask == 1) & (np.arange(mask.shape[1])[None, :] < self.column)
+        probs[:, unsure] = np.array([0.05, 0.3, 0.45, 0.2], np.float32)[:, None]
+        return (mask, probs) if return_probs else mask
+
+
+def test_min_outer_prob_drops_unsure_outer_pixels_before_selection(scene):
+    rgb = np.zeros((*scene.mask.shape, 3), np.uint8)
+    T = graspsel.default_T_base_camera()
+    # Sure everywhere (one-hot probabilities): the option changes nothing.
+    plain = Pipeline(FixedMask(scene.mask), camera=scene.camera, T_base_camera=T)
+    sure = Pipeline(FixedMask(scene.mask), camera=scene.camera, T_base_camera=T,
+                    min_outer_prob=0.5)
+    a, b = plain.grasps(rgb, scene.depth), sure.grasps(rgb, scene.depth)
+    assert [g.pixel for g in a.grasps] == [g.pixel for g in b.grasps] and len(a.grasps) == 2
+    assert b.dropped_outer == 0 and b.probabilities is None
+    # Unsure on the left half: those pixels become inner edge (their second class), so the
+    # selection is select_report on that relabelled mask, and the left grasp moves or goes.
+    column = int(np.mean(np.nonzero(scene.mask == 1)[1]))
+    seg = UnsureLeft(scene.mask, column)
+    r = Pipeline(seg, camera=scene.camera, T_base_camera=T,
+                 min_outer_prob=0.5).grasps(rgb, scene.depth, return_probabilities=True)
+    unsure = (scene.mask == 1) & (np.arange(scene.mask.shape[1])[None, :] < column)
+    relabelled = np.where(unsure, 2, scene.mask).astype(np.uint8)
+    want = graspsel.select_report(relabelled, scene.depth, camera=scene.camera,
+                                  T_base_camera=T)
+    assert [g.pixel for g in r.grasps] == [g.pixel for g in want.grasps]
+    assert r.dropped_outer == int(unsure.sum()) > 0
+    assert r.to_dict()["dropped_outer"] == r.dropped_outer
+    np.testing.assert_array_equal(r.mask, scene.mask)  # the model's own mask comes back
+    assert r.probabilities is not None
+    assert all(g.pixel[0] >= column for g in r.grasps)
+    # Under the threshold's other side nothing is dropped.
+    low = Pipeline(seg, camera=scene.camera, min_outer_prob=0.25).grasps(rgb, scene.depth)
+    assert low.dropped_outer == 0
+
+
+@pytest.mark.parametrize("value, kind", [(-0.1, ValueError), (1.5, ValueError),
+                                         ("0.5", TypeError), (True, TypeError)])
+def test_min_outer_prob_must_be_a_probability(value, kind):
+    with pytest.raises(kind, match=r"^min_outer_prob"):
+        Pipeline(FixedMask(np.zeros((4, 4), np.uint8)), min_outer_prob=value)
+
+
+def test_drop_unsure_outer_checks_the_probabilities_shape():
+    from graspsel.pipeline import drop_unsure_outer
+
+    with pytest.raises(ValueError, match=r"^probabilities"):
+        drop_unsure_outer(np.ones((4, 4), np.uint8), np.ones((4, 4, 3), np.float32), 1, 0.5)
+
 def test_run_yields_in_order_with_meta_and_names_the_bad_frame(scene):
     pipe = Pipeline(FixedMask(scene.mask), camera=scene.camera)
     rgb = np.zeros((*scene.mask.shape, 3), np.uint8)

@@ -37,6 +37,9 @@ class PipelineResult:
             ``"segment"``, ``"select"`` and ``"total"``.
         note: why there are fewer than two grasps ("" when there are two).
         meta: the frame's other keys when it came from :meth:`Pipeline.run` as a dict.
+        dropped_outer: outer-edge pixels of ``mask`` that the selection did not see because
+            their outer-edge probability was under the pipeline's ``min_outer_prob`` (0 when
+            that option is off).
     """
 
     grasps: list[Grasp]
@@ -46,6 +49,7 @@ class PipelineResult:
     timings: dict[str, float]
     note: str = ""
     meta: dict[str, Any] = field(default_factory=dict)
+    dropped_outer: int = 0
 
     def grasp(self, side: str) -> Grasp | None:
         """The grasp on ``side`` (``"left"`` or ``"right"``), or None."""
@@ -63,7 +67,38 @@ class PipelineResult:
         }
         out["seconds"] = {k: round(float(v), 6) for k, v in self.timings.items()}
         out["note"] = self.note
+        out["dropped_outer"] = int(self.dropped_outer)
         return out
+
+
+def drop_unsure_outer(mask: np.ndarray, probabilities: np.ndarray, outer_label: int,
+                      min_prob: float) -> tuple[np.ndarray, int]:
+    """``mask`` with each outer-edge pixel whose outer-edge probability is under ``min_prob``
+    relabelled as its next most probable class, and how many were relabelled.
+
+    The pixel then counts as what the model thought second (usually inner edge or cloth), so
+    it is neither a candidate nor a neighbour in another candidate's flatness window.
+
+    Args:
+        mask: ``uint8 (H, W)`` predicted labels.
+        probabilities: ``(C, H, W)`` class probabilities of the same frame.
+        outer_label: the outer edge's label.
+        min_prob: the threshold, 0..1.
+    """
+    probs = np.asarray(probabilities)
+    if probs.ndim != 3 or probs.shape[1:] != mask.shape or probs.shape[0] <= outer_label:
+        raise ValueError(f"probabilities must be (C, H, W) with C > {outer_label} for a "
+                         f"{mask.shape} mask, got {probs.shape}")
+    unsure = (mask == outer_label) & (probs[outer_label] < min_prob)
+    n = int(unsure.sum())
+    if n == 0:
+        return mask, 0
+    rows, cols = np.nonzero(unsure)
+    p = probs[:, rows, cols].copy()
+    p[outer_label] = -np.inf
+    out = mask.copy()
+    out[rows, cols] = p.argmax(axis=0).astype(mask.dtype)
+    return out, n
 
 
 def _why_not_two(selection: Selection, mask: np.ndarray, depth_m: np.ndarray,
@@ -149,6 +184,10 @@ class Pipeline:
             ``graspsel.default_T_base_camera()``.
         depth_scale: metres per unit of integer (uint16/uint32) depth; float depth is metres.
         device: torch device for a segmenter loaded here (``segmenter`` None or a path).
+        min_outer_prob: if given (0..1), outer-edge pixels whose predicted outer-edge
+            probability is under it are relabelled as their next most probable class before
+            the selection (:func:`drop_unsure_outer`); the result's ``mask`` stays the model's
+            own. Needs a segmenter that returns probabilities. None (default): off.
         **select_options: passed to ``graspsel.select_report`` (radius, min_neighbours,
             flatness, outer_label, inner_label, ...); checked here, not at the first frame.
     """
@@ -161,8 +200,16 @@ class Pipeline:
         depth_scale: float = 0.001,
         *,
         device: Any = None,
+        min_outer_prob: float | None = None,
         **select_options: Any,
     ) -> None:
+        if min_outer_prob is not None:
+            if isinstance(min_outer_prob, bool) or not isinstance(min_outer_prob, (int, float)):
+                raise TypeError(f"min_outer_prob must be a number or None, got "
+                                f"{type(min_outer_prob).__name__}")
+            if not 0.0 <= min_outer_prob <= 1.0:
+                raise ValueError(f"min_outer_prob must lie in 0..1, got {min_outer_prob}")
+        self.min_outer_prob = None if min_outer_prob is None else float(min_outer_prob)
         if isinstance(depth_scale, bool) or not isinstance(depth_scale, (int, float)):
             raise TypeError(f"depth_scale must be a number, got {type(depth_scale).__name__}")
         if not np.isfinite(depth_scale) or depth_scale <= 0:
@@ -320,13 +367,22 @@ class Pipeline:
         rgb = self._check_rgb(rgb)
         depth_m = self.depth_metres(depth, (rgb.shape[0], rgb.shape[1]))
         t1 = time.perf_counter()
-        mask, probs = self._segment(rgb, depth_m, hha, return_probabilities)
+        filtering = self.min_outer_prob is not None
+        mask, probs = self._segment(rgb, depth_m, hha, return_probabilities or filtering)
         t2 = time.perf_counter()
-        selection = self.select(mask, depth_m)
+        seen, dropped = mask, 0
+        if filtering:
+            seen, dropped = drop_unsure_outer(mask, probs, self.outer_label, self.min_outer_prob)
+        selection = self.select(seen, depth_m)
         t3 = time.perf_counter()
         timings = {"prepare": t1 - t0, "segment": t2 - t1, "select": t3 - t2, "total": t3 - t0}
-        note = self.why_not_two(selection, mask, depth_m)
-        return PipelineResult(list(selection.grasps), selection, mask, probs, timings, note)
+        note = self.why_not_two(selection, seen, depth_m)
+        if dropped and len(selection.grasps) < 2:
+            note += (f" ({dropped} outer-edge pixels were below min_outer_prob="
+                     f"{self.min_outer_prob:g})")
+        return PipelineResult(list(selection.grasps), selection, mask,
+                              probs if return_probabilities else None, timings, note,
+                              dropped_outer=dropped)
 
     def run(self, frames: Iterable[Any], return_probabilities: bool = False
             ) -> Iterator[PipelineResult]:
