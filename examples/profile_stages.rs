@@ -2,10 +2,13 @@
 //!
 //! `STRAYS=n` adds n stray label pixels (outer or inner, in small blobs) all over the image,
 //! as a trained network's segmentation has; `MASK=path` reads a raw 750x750 uint8 label image
-//! instead of drawing the ring; `N` is the number of repetitions (default 50).
+//! instead of drawing the ring; `DEPTH=path` reads its raw 750x750 uint16 depth (default a
+//! flat 800 mm); `N` is the number of repetitions (default 50). Prints the fastest and the
+//! median run of each stage and of the whole `select`.
 use graspsel::flatness::{flatness_grid, Flatness};
 use graspsel::mask::Collar;
 use graspsel::nearest::outward_offsets;
+use graspsel::select::{select, SelectParams};
 use graspsel::Work;
 use ndarray::Array2;
 use std::time::Instant;
@@ -64,29 +67,34 @@ fn main() {
         }
     }
     let n = env("N", 50);
-    // The fastest of n runs: on a shared machine the mean mostly measures other processes.
-    fn fastest<T>(n: usize, mut f: impl FnMut() -> T) -> (f64, T) {
-        let mut best = f64::INFINITY;
+    // The fastest and the median of n runs: on a shared machine the mean mostly measures
+    // other processes.
+    fn fastest<T>(n: usize, mut f: impl FnMut() -> T) -> (String, T) {
+        let mut times = Vec::with_capacity(n);
         let mut out = f();
         for _ in 0..n {
             let t = Instant::now();
             out = f();
-            best = best.min(t.elapsed().as_secs_f64() * 1e3);
+            times.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        (best, out)
+        times.sort_by(f64::total_cmp);
+        (
+            format!("{:.3} ms (median {:.3})", times[0], times[n / 2]),
+            out,
+        )
     }
     let (t, collar) = fastest(n, || Collar::from_labels(mask.view(), 1, 2).expect("mask"));
-    println!("collar   {t:.3} ms");
+    println!("collar   {t}");
     let (t, (off, work)) = fastest(n, || {
         let mut work = Work::default();
         (outward_offsets(&collar, &mut work), work)
     });
-    println!("offsets  {t:.3} ms  {work:?}");
+    println!("offsets  {t}  {work:?}");
     let (t, work) = fastest(n, || {
         let mut work = Work::default();
         std::hint::black_box(flatness_grid(
             &collar,
-            off.as_deref(),
+            off.as_deref().map(Vec::as_slice),
             3,
             6,
             Flatness::Paper,
@@ -95,7 +103,24 @@ fn main() {
         work
     });
     println!(
-        "flatness {t:.3} ms  (outer {}, inner {}) {work:?}",
+        "flatness {t}  (outer {}, inner {}) {work:?}",
         collar.n_outer, collar.n_inner
     );
+    let depth = match std::env::var("DEPTH") {
+        Ok(p) => {
+            let bytes = std::fs::read(p).expect("DEPTH file");
+            let v: Vec<u16> = bytes
+                .chunks_exact(2)
+                .map(|b| u16::from_ne_bytes([b[0], b[1]]))
+                .collect();
+            Array2::from_shape_vec((h, w), v).expect("750x750 uint16")
+        }
+        Err(_) => Array2::from_elem((h, w), 800u16),
+    };
+    let params = SelectParams::new(3, None, Flatness::Paper, 0.001).expect("params");
+    let (t, sel) = fastest(n, || {
+        select(mask.view(), 1, 2, depth.view(), &params, None).expect("select")
+    });
+    let px: Vec<_> = sel.grasps.iter().map(|g| (g.side, g.u, g.v)).collect();
+    println!("select   {t}  {px:?}");
 }

@@ -92,6 +92,31 @@ pub fn neighbour_depth<D: DepthSample>(
     (n > 0 && z.is_finite()).then_some(z)
 }
 
+/// Whether [`neighbour_depth`] at (row, col) is `Some`, without computing the mean where
+/// that is not needed: for integer depth a mean of valid samples is always finite, so any
+/// non-zero neighbour decides.
+#[inline]
+pub fn has_neighbour_depth<D: DepthSample>(
+    depth: &ArrayView2<'_, D>,
+    row: usize,
+    col: usize,
+    scale: f64,
+) -> bool {
+    if D::IS_FLOAT {
+        return neighbour_depth(depth, row, col, scale).is_some();
+    }
+    let (h, w) = depth.dim();
+    let valid = |v: D| v.metres(scale).is_some();
+    if let (true, Some(s)) = (
+        row > 0 && row + 1 < h && col > 0 && col + 1 < w,
+        depth.as_slice(),
+    ) {
+        let i = row * w + col;
+        return valid(s[i - w]) || valid(s[i + w]) || valid(s[i - 1]) || valid(s[i + 1]);
+    }
+    neighbour_depth(depth, row, col, scale).is_some()
+}
+
 /// The valid depth nearest to (row, col) within Euclidean distance `radius` (the pixel itself
 /// included), in metres, with the pixel it came from. Ties go to the smallest
 /// (squared distance, row, column), the rule of the nearest inner pixel.

@@ -12,6 +12,7 @@
 use crate::error::{Error, Result};
 use crate::mask::Collar;
 use crate::nearest::Offset;
+use crate::pool::Pooled;
 use crate::work::Work;
 
 /// Which flatness measure ranks the candidates. Lower is flatter for both.
@@ -78,7 +79,7 @@ fn fixed_point_shift(radius: usize, h: usize, w: usize) -> i32 {
 /// exact whenever the true sum fits in an `i64`, which [`fixed_point_shift`] guarantees.
 fn window_sums(
     collar: &Collar,
-    values: &[Sums],
+    value: impl Fn(usize) -> Sums,
     radius: usize,
     work: &mut Work,
     mut emit: impl FnMut(usize, &Sums),
@@ -94,20 +95,20 @@ fn window_sums(
         .max()
         .unwrap_or(c_min);
     // Per column of the outer pixels' range, the sums over the window's rows.
-    let mut column = vec![[0i64; PLANES]; c_max - c_min + 1];
+    let mut column = Pooled::filled(c_max - c_min + 1, [0i64; PLANES]);
     let (mut next_in, mut next_out) = (0usize, 0usize);
     for (r, ks) in rows {
         // Rows r − radius ..= r + radius enter, rows above leave.
         while next_in < rows.len() && rows[next_in].0 <= r.saturating_add(radius) {
             for k in rows[next_in].1.clone() {
-                add(&mut column[collar.outer[k].1 as usize - c_min], &values[k]);
+                add(&mut column[collar.outer[k].1 as usize - c_min], &value(k));
             }
             work.window_updates += rows[next_in].1.len() as u64;
             next_in += 1;
         }
         while rows[next_out].0.saturating_add(radius) < *r {
             for k in rows[next_out].1.clone() {
-                sub(&mut column[collar.outer[k].1 as usize - c_min], &values[k]);
+                sub(&mut column[collar.outer[k].1 as usize - c_min], &value(k));
             }
             work.window_updates += rows[next_out].1.len() as u64;
             next_out += 1;
@@ -145,26 +146,27 @@ fn window_sums(
     }
 }
 
-/// F of every outer pixel of the collar, in the order of `collar.outer`: `None` for pixels
-/// that are not candidates, and for all when `offsets` is `None` (no inner pixel, so no
+/// Calls `emit(k, F)` for every candidate outer pixel k of the collar, in the order of
+/// `collar.outer` (row-major); nothing when `offsets` is `None` (no inner pixel, so no
 /// directions).
 ///
 /// A candidate is an outer pixel whose (2r+1)² window holds at least `min_neighbours` outer
 /// pixels other than itself.
-pub fn flatness_grid(
+pub fn for_each_flatness(
     collar: &Collar,
     offsets: Option<&[Offset]>,
     radius: usize,
     min_neighbours: usize,
     measure: Flatness,
     work: &mut Work,
-) -> Vec<Option<f64>> {
+    mut emit: impl FnMut(usize, f64),
+) {
     let Some(offsets) = offsets else {
-        return vec![None; collar.n_outer];
+        return;
     };
     // The outer pixels' bounding box bounds every window's rows and columns.
     let (mut lo, mut hi) = ((u32::MAX, u32::MAX), (0u32, 0u32));
-    for &(r, c) in &collar.outer {
+    for &(r, c) in collar.outer.iter() {
         lo = (lo.0.min(r), lo.1.min(c));
         hi = (hi.0.max(r), hi.1.max(c));
     }
@@ -178,26 +180,29 @@ pub fn flatness_grid(
         let a = c * s;
         [1, fixed(c), fixed(s), fixed(a), fixed(a * a)]
     };
-    // A collar's offsets are few distinct small vectors: each short one is computed once
-    // (count 0 marks an empty slot), which saves most of the square roots and divisions.
+    // A collar's offsets are few distinct small vectors: each is computed once, into a table
+    // the pixels index (short offsets at fixed slots, count 0 marking an empty one; longer
+    // ones appended). A 4-byte index per pixel instead of its 40 bytes of values keeps the
+    // window sums' reads in the first-level cache, and saves most square roots and divisions.
     const SHORT: i32 = 16;
     const SIDE: usize = 2 * SHORT as usize + 1;
-    let mut memo = vec![[0i64; PLANES]; SIDE * SIDE];
-    let values: Vec<Sums> = offsets
+    let mut table: Pooled<Sums> = Pooled::filled(SIDE * SIDE, [0i64; PLANES]);
+    let index: Pooled<u32> = offsets
         .iter()
         .map(|o| {
             if o.du.abs() > SHORT || o.dv.abs() > SHORT {
-                return value(o);
+                table.push(value(o));
+                return (table.len() - 1) as u32;
             }
-            let slot = &mut memo[(o.dv + SHORT) as usize * SIDE + (o.du + SHORT) as usize];
-            if slot[0] == 0 {
-                *slot = value(o);
+            let i = (o.dv + SHORT) as usize * SIDE + (o.du + SHORT) as usize;
+            if table[i][0] == 0 {
+                table[i] = value(o);
             }
-            *slot
+            i as u32
         })
         .collect();
-    let mut out = vec![None; collar.n_outer];
-    window_sums(collar, &values, radius, work, |k, &[m, sc, ss, sa, sa2]| {
+    let value = |k: usize| table[index[k] as usize];
+    window_sums(collar, value, radius, work, |k, &[m, sc, ss, sa, sa2]| {
         if ((m - 1) as u64) < min_neighbours as u64 {
             return;
         }
@@ -214,8 +219,32 @@ pub fn flatness_grid(
             }
         };
         // Both measures are ≥ 0; rounding can leave −1e-17 on a perfectly flat window.
-        out[k] = Some(f.max(0.0));
+        emit(k, f.max(0.0));
     });
+}
+
+/// F of every outer pixel of the collar, in the order of `collar.outer`: `None` for pixels
+/// that are not candidates, and for all when `offsets` is `None` (see [`for_each_flatness`]).
+pub fn flatness_grid(
+    collar: &Collar,
+    offsets: Option<&[Offset]>,
+    radius: usize,
+    min_neighbours: usize,
+    measure: Flatness,
+    work: &mut Work,
+) -> Pooled<Option<f64>> {
+    let mut out = Pooled::filled(collar.n_outer, None);
+    for_each_flatness(
+        collar,
+        offsets,
+        radius,
+        min_neighbours,
+        measure,
+        work,
+        |k, f| {
+            out[k] = Some(f);
+        },
+    );
     out
 }
 
@@ -262,7 +291,13 @@ mod tests {
             for radius in [0, 1, 3, 9, 1000, usize::MAX] {
                 let mut work = Work::default();
                 let mut got = vec![[0i64; PLANES]; collar.n_outer];
-                window_sums(&collar, &values, radius, &mut work, |k, s| got[k] = *s);
+                window_sums(
+                    &collar,
+                    |k| values[k],
+                    radius,
+                    &mut work,
+                    |k, s| got[k] = *s,
+                );
                 let want = direct_sums(&collar, &values, radius);
                 assert_eq!(got, want, "trial {trial}, r = {radius}");
             }

@@ -12,6 +12,7 @@ pub mod error;
 pub mod flatness;
 pub mod mask;
 pub mod nearest;
+pub mod pool;
 pub mod pose;
 pub mod select;
 pub mod work;

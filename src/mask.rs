@@ -3,6 +3,7 @@
 use ndarray::ArrayView2;
 
 use crate::error::{Error, Result};
+use crate::pool::Pooled;
 
 /// Largest number of rows or columns of a mask: squared distances on it then stay below
 /// 2^61, comfortably inside an `i64`, and offsets fit in an `i32`.
@@ -12,26 +13,43 @@ pub const MAX_SIDE: usize = 1 << 30;
 ///
 /// One pass over the image finds them; every later step works on these lists only, so its
 /// cost follows the number of collar pixels, not the image's area or the collar's bounding
-/// box (a segmentation with stray blobs has a box as large as the image).
+/// box (a segmentation with stray blobs has a box as large as the image). The lists' memory
+/// is kept per thread for the next call ([`crate::pool`]).
 #[derive(Debug, Clone)]
 pub struct Collar {
     /// (rows, columns) of the image.
     pub shape: (usize, usize),
     /// (row, column) of every outer pixel, in row-major order. Per-pixel results of the later
     /// steps are lists aligned with this one.
-    pub outer: Vec<(u32, u32)>,
+    pub outer: Pooled<(u32, u32)>,
     /// The columns that hold inner pixels, increasing.
-    pub inner_cols: Vec<u32>,
+    pub inner_cols: Pooled<u32>,
     /// Column `inner_cols[j]` holds inner pixels at rows
     /// `inner_rows[inner_start[j]..inner_start[j + 1]]`, increasing.
-    pub inner_start: Vec<u32>,
-    pub inner_rows: Vec<u32>,
+    pub inner_start: Pooled<u32>,
+    pub inner_rows: Pooled<u32>,
     pub n_outer: usize,
     pub n_inner: usize,
     /// Runs of `outer` that share a row, by row.
-    rows: Vec<(usize, std::ops::Range<usize>)>,
+    rows: Pooled<(usize, std::ops::Range<usize>)>,
     /// Mean (u, v) of outer and inner pixels in image coordinates; `None` when both are empty.
     pub centre: Option<(f64, f64)>,
+}
+
+/// Pixels tested at once by the pass over the image.
+const CHUNK: usize = 32;
+
+/// Bit j set where `chunk[j]` is `outer`, and where it is `inner` (`chunk` holds at most
+/// [`CHUNK`] pixels). Written as a fixed-length loop of compares, which the compiler turns
+/// into vector compares and a byte mask for byte-sized labels.
+#[inline]
+fn chunk_bits<T: Copy + PartialEq>(chunk: &[T], outer: T, inner: T) -> (u32, u32) {
+    let (mut o, mut i) = (0u32, 0u32);
+    for (j, &v) in chunk.iter().enumerate() {
+        o |= u32::from(v == outer) << j;
+        i |= u32::from(v == inner) << j;
+    }
+    (o, i)
 }
 
 impl Collar {
@@ -50,79 +68,93 @@ impl Collar {
             ));
         }
         let is_collar = |v: &T| *v == outer || *v == inner;
-        let mut outer_px = Vec::new();
+        let mut outer_px: Pooled<(u32, u32)> = Pooled::new();
+        let mut rows = Pooled::new();
         // Inner pixels in row-major order first; regrouped by column below.
-        let mut inner_px: Vec<(u32, u32)> = Vec::new();
+        let mut inner_px: Pooled<(u32, u32)> = Pooled::new();
         // u64 sums are exact for any image that fits in memory, so the centre is exact too.
         let (mut sum_u, mut sum_v) = (0u64, 0u64);
-        let mut take = |r: usize, c: usize, v: T| {
-            let p = (r as u32, c as u32);
-            if v == outer {
-                outer_px.push(p);
-            } else if v == inner {
-                inner_px.push(p);
-            } else {
-                return;
-            }
-            sum_u += c as u64;
-            sum_v += r as u64;
-        };
         // The only pass over the whole image, in chunks of CHUNK pixels: a chunk is first
-        // tested with a branch-free count (vectorised), and only chunks that hold collar
-        // pixels are walked pixel by pixel.
-        const CHUNK: usize = 32;
+        // tested with a branch-free byte-wide OR (vectorised), and only chunks that hold
+        // collar pixels are turned into bit masks, whose set bits are the pixels.
         for (r, row) in mask.rows().into_iter().enumerate() {
+            let row_start = outer_px.len();
+            let n_before = outer_px.len() + inner_px.len();
+            let mut sum_c = 0u64;
+            let mut take = |c0: usize, (mut o, mut i): (u32, u32)| {
+                i &= !o; // a label equal to both is outer
+                while o != 0 {
+                    let c = c0 + o.trailing_zeros() as usize;
+                    outer_px.push((r as u32, c as u32));
+                    sum_c += c as u64;
+                    o &= o - 1;
+                }
+                while i != 0 {
+                    let c = c0 + i.trailing_zeros() as usize;
+                    inner_px.push((r as u32, c as u32));
+                    sum_c += c as u64;
+                    i &= i - 1;
+                }
+            };
             match row.as_slice() {
                 Some(slice) => {
-                    for (i, chunk) in slice.chunks(CHUNK).enumerate() {
-                        // A byte-wide OR, so that a byte mask vectorises 32 pixels at once.
+                    for (k, chunk) in slice.chunks(CHUNK).enumerate() {
                         let any = chunk.iter().fold(0u8, |n, v| n | u8::from(is_collar(v)));
-                        if any == 0 {
-                            continue;
-                        }
-                        for (j, &v) in chunk.iter().enumerate() {
-                            take(r, i * CHUNK + j, v);
+                        if any != 0 {
+                            take(k * CHUNK, chunk_bits(chunk, outer, inner));
                         }
                     }
                 }
                 None => {
-                    for (c, &v) in row.iter().enumerate() {
-                        take(r, c, v);
+                    let mut chunk = [outer; CHUNK];
+                    let mut c0 = 0;
+                    while c0 < w {
+                        let n = CHUNK.min(w - c0);
+                        for (j, slot) in chunk[..n].iter_mut().enumerate() {
+                            *slot = row[c0 + j];
+                        }
+                        take(c0, chunk_bits(&chunk[..n], outer, inner));
+                        c0 += n;
                     }
                 }
+            }
+            let found = outer_px.len() + inner_px.len() - n_before;
+            sum_u += sum_c;
+            sum_v += (r * found) as u64;
+            if outer_px.len() > row_start {
+                rows.push((r, row_start..outer_px.len()));
             }
         }
         let (n_outer, n_inner) = (outer_px.len(), inner_px.len());
         let n = (n_outer + n_inner) as f64;
         let centre = (n_outer + n_inner > 0).then(|| (sum_u as f64 / n, sum_v as f64 / n));
         // Counting sort by column keeps each column's rows increasing.
-        let mut count = vec![0u32; w + 1];
-        for &(_, c) in &inner_px {
-            count[c as usize + 1] += 1;
+        let mut slot: Pooled<u32> = Pooled::filled(w, 0);
+        for &(_, c) in inner_px.iter() {
+            slot[c as usize] += 1;
         }
-        let mut inner_cols = Vec::new();
-        let mut inner_start = Vec::new();
+        let mut inner_cols = Pooled::new();
+        let mut inner_start = Pooled::new();
         let mut offset = 0u32;
-        let mut slot = vec![0u32; w];
-        for c in 0..w {
-            let k = count[c + 1];
+        for (c, s) in slot.iter_mut().enumerate() {
+            let k = *s;
             if k > 0 {
                 inner_cols.push(c as u32);
                 inner_start.push(offset);
-                slot[c] = offset;
+                *s = offset;
                 offset += k;
             }
         }
         inner_start.push(offset);
-        let mut inner_rows = vec![0u32; n_inner];
-        for &(r, c) in &inner_px {
+        let mut inner_rows = Pooled::filled(n_inner, 0u32);
+        for &(r, c) in inner_px.iter() {
             let s = &mut slot[c as usize];
             inner_rows[*s as usize] = r;
             *s += 1;
         }
         Ok(Collar {
             shape: (h, w),
-            rows: runs(&outer_px),
+            rows,
             outer: outer_px,
             inner_cols,
             inner_start,
@@ -146,15 +178,79 @@ impl Collar {
     }
 }
 
-/// [`Collar::outer_rows`] of a row-major list.
-fn runs(outer: &[(u32, u32)]) -> Vec<(usize, std::ops::Range<usize>)> {
-    let mut runs = Vec::new();
-    let mut begin = 0;
-    for k in 1..=outer.len() {
-        if k == outer.len() || outer[k].0 != outer[begin].0 {
-            runs.push((outer[begin].0 as usize, begin..k));
-            begin = k;
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::{s, Array2};
+
+    /// Outer pixels (row, column) row-major, inner pixels (column, row) by column.
+    type Lists = (Vec<(u32, u32)>, Vec<(u32, u32)>);
+
+    /// The lists read pixel by pixel, as the spec states them.
+    fn literal(m: &Array2<u8>) -> Lists {
+        let mut outer = Vec::new();
+        let mut inner = Vec::new();
+        for ((r, c), &v) in m.indexed_iter() {
+            match v {
+                1 => outer.push((r as u32, c as u32)),
+                2 => inner.push((c as u32, r as u32)),
+                _ => {}
+            }
         }
+        inner.sort();
+        (outer, inner)
     }
-    runs
+
+    fn lists(collar: &Collar) -> Lists {
+        let mut inner = Vec::new();
+        for (j, &c) in collar.inner_cols.iter().enumerate() {
+            let span = collar.inner_start[j] as usize..collar.inner_start[j + 1] as usize;
+            inner.extend(collar.inner_rows[span].iter().map(|&r| (c, r)));
+        }
+        (collar.outer.to_vec(), inner)
+    }
+
+    #[test]
+    fn the_chunked_pass_finds_every_pixel_of_contiguous_and_strided_views() {
+        let mut state = 0x9e3779b97f4a7c15u64;
+        for trial in 0..40 {
+            let (h, w) = (1 + trial % 7, 1 + (trial * 13) % 97);
+            let m = Array2::from_shape_fn((h, w), |_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                [0u8, 1, 2, 3, 0, 0, 0, 0][(state % 8) as usize]
+            });
+            let views = [
+                m.view(),
+                m.slice(s![.., ..;-1]),
+                m.slice(s![..;2, 1..;3]),
+                m.t(),
+            ];
+            for view in views {
+                let owned = view.to_owned();
+                let collar = Collar::from_labels(view, 1, 2).unwrap();
+                assert_eq!(lists(&collar), literal(&owned), "trial {trial}, {h}x{w}");
+                let n = collar.n_outer + collar.n_inner;
+                let (su, sv) = owned
+                    .indexed_iter()
+                    .filter(|(_, &v)| v == 1 || v == 2)
+                    .fold((0.0, 0.0), |(a, b), ((r, c), _)| {
+                        (a + c as f64, b + r as f64)
+                    });
+                assert_eq!(
+                    collar.centre,
+                    (n > 0).then(|| (su / n as f64, sv / n as f64))
+                );
+                let rows: Vec<usize> = collar.outer_rows().iter().map(|(r, _)| *r).collect();
+                let mut want: Vec<usize> = collar.outer.iter().map(|p| p.0 as usize).collect();
+                want.dedup();
+                assert_eq!(rows, want);
+            }
+        }
+        // A label equal to both classes counts as outer.
+        let m = Array2::from_elem((2, 40), 5u8);
+        let collar = Collar::from_labels(m.view(), 5, 5).unwrap();
+        assert_eq!((collar.n_outer, collar.n_inner), (80, 0));
+    }
 }

@@ -20,6 +20,7 @@
 //! cost follows the number of outer pixels and the reach, not the image.
 
 use crate::mask::Collar;
+use crate::pool::Pooled;
 use crate::work::Work;
 
 /// Outward offset `(du, dv) = p − q(p)` from the nearest inner pixel q to an outer pixel p.
@@ -67,7 +68,7 @@ struct Columns<'a> {
     cols: &'a [u32],
     start: &'a [u32],
     rows: &'a [u32],
-    cursor: Vec<Cursor>,
+    cursor: Pooled<Cursor>,
 }
 
 impl<'a> Columns<'a> {
@@ -130,14 +131,14 @@ impl<'a> Columns<'a> {
 /// the nearest one's distance from above; a near one bounds it tightly.
 struct Grid {
     gw: usize,
-    near: Vec<Option<(u32, u32)>>,
+    near: Pooled<Option<(u32, u32)>>,
 }
 
 impl Grid {
     fn new(collar: &Collar, work: &mut Work) -> Self {
         let (h, w) = collar.shape;
         let (gh, gw) = (h.div_ceil(CELL), w.div_ceil(CELL));
-        let mut near = vec![None; gh * gw];
+        let mut near = Pooled::filled(gh * gw, None);
         for (j, &c) in collar.inner_cols.iter().enumerate() {
             let span = collar.inner_start[j] as usize..collar.inner_start[j + 1] as usize;
             for &r in &collar.inner_rows[span] {
@@ -156,7 +157,7 @@ impl Grid {
                 (r - i64::from(qr)).pow(2) + (c - i64::from(qc)).pow(2)
             })
         };
-        let relax = |near: &mut Vec<Option<(u32, u32)>>, i: usize, from: [Option<usize>; 4]| {
+        let relax = |near: &mut [Option<(u32, u32)>], i: usize, from: [Option<usize>; 4]| {
             for f in from.into_iter().flatten() {
                 if d2(i, near[f]) < d2(i, near[i]) {
                     near[i] = near[f];
@@ -220,9 +221,9 @@ struct Site {
 /// The candidate parabolas of one envelope and the envelope itself.
 #[derive(Default)]
 struct Scratch {
-    sites: Vec<Site>,
-    s: Vec<usize>,
-    t: Vec<i64>,
+    sites: Pooled<Site>,
+    s: Pooled<usize>,
+    t: Pooled<i64>,
 }
 
 impl Scratch {
@@ -385,15 +386,15 @@ fn settle_row(
 /// For every outer pixel of the collar (in the order of `collar.outer`), the offset to its
 /// nearest inner pixel under the (squared distance, row, column) tie-break; `None` when the
 /// collar has no inner pixel.
-pub fn outward_offsets(collar: &Collar, work: &mut Work) -> Option<Vec<Offset>> {
+pub fn outward_offsets(collar: &Collar, work: &mut Work) -> Option<Pooled<Offset>> {
     if collar.n_inner == 0 {
         return None;
     }
-    let mut out = vec![Offset { du: 0, dv: 0 }; collar.n_outer];
+    let mut out = Pooled::filled(collar.n_outer, Offset { du: 0, dv: 0 });
     let mut columns = Columns::new(collar);
     let mut grid: Option<Grid> = None;
     let mut scratch = Scratch::default();
-    let (mut queries, mut second, mut left) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut queries, mut second, mut left) = (Pooled::new(), Pooled::new(), Pooled::new());
     for (r, ks) in collar.outer_rows().iter().cloned() {
         queries.clear();
         let first = (FIRST_REACH * FIRST_REACH, FIRST_REACH);
@@ -470,7 +471,10 @@ mod tests {
     fn offsets(m: &Array2<u8>) -> (Option<Vec<Offset>>, Work) {
         let collar = Collar::from_labels(m.view(), 1, 2).unwrap();
         let mut work = Work::default();
-        (outward_offsets(&collar, &mut work), work)
+        (
+            outward_offsets(&collar, &mut work).map(Pooled::into_vec),
+            work,
+        )
     }
 
     struct XorShift(u64);

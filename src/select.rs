@@ -3,11 +3,11 @@
 use ndarray::{Array2, ArrayView2};
 
 use crate::camera::Camera;
-use crate::depth::{nearest_valid_depth, neighbour_depth, DepthSample};
+use crate::depth::{has_neighbour_depth, nearest_valid_depth, neighbour_depth, DepthSample};
 use crate::error::{Error, Result};
-use crate::flatness::{flatness_grid, Flatness};
+use crate::flatness::{for_each_flatness, Flatness};
 use crate::mask::Collar;
-use crate::nearest::{outward_offsets, Offset};
+use crate::nearest::outward_offsets;
 use crate::pose::{grasp_pose, GraspPose, RigidTransform};
 use crate::work::Work;
 
@@ -130,32 +130,6 @@ fn check_depth_shape<M, D>(mask: &ArrayView2<'_, M>, depth: &ArrayView2<'_, D>) 
     Ok(())
 }
 
-/// The collar, its outward offsets and F, all from the mask alone; offsets and F are lists
-/// aligned with `collar.outer`.
-type CollarFlatness = (Collar, Option<Vec<Offset>>, Vec<Option<f64>>, Work);
-
-fn collar_flatness<M: Copy + PartialEq>(
-    mask: ArrayView2<'_, M>,
-    outer: M,
-    inner: M,
-    radius: usize,
-    min_neighbours: usize,
-    measure: Flatness,
-) -> Result<CollarFlatness> {
-    let collar = Collar::from_labels(mask, outer, inner)?;
-    let mut work = Work::default();
-    let offsets = outward_offsets(&collar, &mut work);
-    let f = flatness_grid(
-        &collar,
-        offsets.as_deref(),
-        radius,
-        min_neighbours,
-        measure,
-        &mut work,
-    );
-    Ok((collar, offsets, f, work))
-}
-
 /// F at every candidate outer pixel of the image, NaN elsewhere (for plots and debugging).
 pub fn flatness_map<M: Copy + PartialEq>(
     mask: ArrayView2<'_, M>,
@@ -167,12 +141,18 @@ pub fn flatness_map<M: Copy + PartialEq>(
 ) -> Result<Array2<f64>> {
     let mut out = Array2::from_elem(mask.dim(), f64::NAN);
     let min_n = min_neighbours.unwrap_or(2 * radius);
-    let (collar, _, f, _) = collar_flatness(mask, outer, inner, radius, min_n, measure)?;
-    for (k, v) in f.iter().enumerate() {
-        if let Some(v) = v {
-            out[collar.outer_rc(k)] = *v;
-        }
-    }
+    let collar = Collar::from_labels(mask, outer, inner)?;
+    let mut work = Work::default();
+    let offsets = outward_offsets(&collar, &mut work);
+    for_each_flatness(
+        &collar,
+        offsets.as_deref().map(|o| o.as_slice()),
+        radius,
+        min_n,
+        measure,
+        &mut work,
+        |k, f| out[collar.outer_rc(k)] = f,
+    );
     Ok(out)
 }
 
@@ -187,54 +167,59 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
     camera: Option<(&Camera, &RigidTransform)>,
 ) -> Result<Selection> {
     check_depth_shape(&mask, &depth)?;
-    let (collar, offsets, f, work) = collar_flatness(
-        mask,
-        outer,
-        inner,
-        params.radius,
-        params.min_neighbours,
-        params.flatness,
-    )?;
+    let collar = Collar::from_labels(mask, outer, inner)?;
+    let mut work = Work::default();
+    let offsets = outward_offsets(&collar, &mut work);
+    let (mut left, mut right) = (SideStats::default(), SideStats::default());
+    // Best (quantised F, raw F, outer index) per side. F arrives in the order of
+    // `collar.outer`, row-major, so the first of equal keys is the one with the smallest
+    // (row, column).
+    let mut best: [Option<(i64, f64, usize)>; 2] = [None, None];
+    if let (Some((centre_u, _)), Some(offsets)) = (collar.centre, offsets.as_deref()) {
+        for_each_flatness(
+            &collar,
+            Some(offsets),
+            params.radius,
+            params.min_neighbours,
+            params.flatness,
+            &mut work,
+            |k, fv| {
+                let (v, u) = collar.outer_rc(k);
+                let side = usize::from((u as f64) >= centre_u);
+                let stats = if side == 0 { &mut left } else { &mut right };
+                if !has_neighbour_depth(&depth, v, u, params.depth_scale) {
+                    stats.skipped_no_depth += 1;
+                    return;
+                }
+                stats.candidates += 1;
+                // round() for F ≥ 0 without a libm call: x + 0.5 is exact for x < 2^52, and
+                // F ≤ 1.
+                let key = (fv / FLATNESS_RESOLUTION + 0.5) as i64;
+                if best[side].is_none_or(|b| key < b.0) {
+                    best[side] = Some((key, fv, k));
+                }
+            },
+        );
+    }
     let mut selection = Selection {
         grasps: Vec::new(),
         centre: collar.centre,
         n_outer: collar.n_outer,
         n_inner: collar.n_inner,
-        left: SideStats::default(),
-        right: SideStats::default(),
+        left,
+        right,
         work,
     };
-    let (Some((centre_u, _)), Some(offsets)) = (collar.centre, offsets) else {
+    let Some(offsets) = offsets else {
         return Ok(selection);
     };
-    // Best (quantised F, raw F, outer index, depth) per side; `collar.outer` is in row-major
-    // order, so the first of equal keys is the one with the smallest (row, column).
-    let mut best: [Option<(i64, f64, usize, f64)>; 2] = [None, None];
-    for (k, value) in f.iter().enumerate() {
-        let Some(fv) = *value else { continue };
-        let (v, u) = collar.outer_rc(k);
-        let side = usize::from((u as f64) >= centre_u);
-        let stats = if side == 0 {
-            &mut selection.left
-        } else {
-            &mut selection.right
-        };
-        let Some(z) = neighbour_depth(&depth, v, u, params.depth_scale) else {
-            stats.skipped_no_depth += 1;
-            continue;
-        };
-        stats.candidates += 1;
-        // round() for F ≥ 0 without a libm call: x + 0.5 is exact for x < 2^52, and F ≤ 1.
-        let key = (fv / FLATNESS_RESOLUTION + 0.5) as i64;
-        if best[side].is_none_or(|b| key < b.0) {
-            best[side] = Some((key, fv, k, z));
-        }
-    }
     for (side, choice) in [Side::Left, Side::Right].into_iter().zip(best) {
-        let Some((_, fv, k, z)) = choice else {
+        let Some((_, fv, k)) = choice else {
             continue;
         };
         let (v, u) = collar.outer_rc(k);
+        let z = neighbour_depth(&depth, v, u, params.depth_scale)
+            .expect("a candidate has a valid 4-neighbour depth");
         let (k_cos, k_sin) = offsets[k].unit();
         let pose = camera.map(|(cam, t)| grasp_pose(cam, t, u as f64, v as f64, z, k_cos, k_sin));
         selection.grasps.push(PixelGrasp {
