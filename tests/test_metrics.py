@@ -81,3 +81,41 @@ def test_png(tmp_path):
     assert img is not None and img.shape[0] > 300
     big = ConfusionMatrix(40).update(np.arange(40), np.arange(40))
     assert cv2.imread(str(big.save_png(tmp_path / "big.png"))) is not None
+
+
+# ---------------------------------------------------------------------------- GraspTally
+
+
+def test_grasp_tally_counts_grasps_and_their_distance_to_the_true_outer_edge():
+    from graspsel.examples import collar_example
+    from graspsel.metrics import GraspTally
+
+    s = collar_example((240, 320))
+    t = GraspTally(radius=3)
+    t.update(s.mask, s.mask, s.depth, s.camera, T_base_camera=s.T_base_camera, depth_scale=0.001)
+    assert t.to_dict() == {"frames": 1, "two_grasps": 1, "two_grasps_rate": 1.0,
+                           "two_grasps_on_labels": 1, "grasps": 2, "near_true_outer_edge": 2,
+                           "near_true_outer_edge_rate": 1.0, "radius_px": 3}
+    # A prediction without outer edge gives no grasp; the labels still allow two.
+    no_outer = np.where(s.mask == 1, 3, s.mask).astype(np.uint8)
+    t.update(no_outer, s.mask, s.depth, s.camera, depth_scale=0.001)
+    # A prediction shifted 40 px right: two grasps, counted near the labelled outer edge only
+    # where a direct look at the labels says so.
+    shifted = np.zeros_like(s.mask)
+    shifted[:, 40:] = s.mask[:, :-40]
+    t.update(shifted, s.mask, s.depth, s.camera, depth_scale=0.001)
+    import graspsel
+
+    expect_near = 0
+    for g in graspsel.select(shifted, s.depth, camera=s.camera, depth_scale=0.001):
+        u, v = g.pixel
+        expect_near += bool((s.mask[max(v - 3, 0):v + 4, max(u - 3, 0):u + 4] == 1).any())
+    d = t.to_dict()
+    assert d["frames"] == 3 and d["two_grasps"] == 2 and d["two_grasps_on_labels"] == 3
+    assert d["grasps"] == 4 and d["near_true_outer_edge"] == 2 + expect_near
+    assert expect_near < 2  # the shift moved at least one grasp off the true band
+    with pytest.raises(ValueError, match="shape"):
+        t.update(s.mask[:10], s.mask, s.depth, s.camera, depth_scale=0.001)
+    with pytest.raises(ValueError, match="radius"):
+        GraspTally(radius=-1)
+    assert GraspTally().to_dict()["two_grasps_rate"] is None

@@ -114,6 +114,33 @@ def test_eval_json_matches_segmenter(data, trained, tmp_path, capsys):
     assert np.array_equal(np.array(saved["confusion_matrix"]), cm.matrix)
 
 
+def test_eval_grasps_match_select_on_segmenter_predictions(data, trained, capsys):
+    import cv2
+
+    from graspsel.data.folder import FolderDataset, read_frame, read_split
+    from graspsel.metrics import GraspTally
+    from graspsel.segmenter import Segmenter
+
+    capsys.readouterr()
+    assert cli(["eval", "--checkpoint", str(trained / "best.pt"), "--data", str(data), "--json",
+                "--grasps"]) == 0
+    got = json.loads(capsys.readouterr().out)["grasps"]
+    # The same counts from the path a user takes: Segmenter and select on the raw PNGs.
+    seg = Segmenter.from_checkpoint(trained / "best.pt", device="cpu")
+    ds = FolderDataset(data, "test")
+    tally = GraspTally()
+    for i, name in enumerate(read_split(data, "test")):
+        sample, meta = read_frame(data, name)
+        raw = cv2.imread(str(data / "depth" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
+        pred = seg.predict(sample["rgb"], raw, depth_scale=meta["depth_scale"])
+        tally.update(pred, sample["label"], raw, ds.camera(i), depth_scale=meta["depth_scale"])
+    assert got == tally.to_dict()
+    assert got["frames"] == 2
+    assert cli(["eval", "--checkpoint", str(trained / "best.pt"), "--data", str(data),
+                "--grasps"]) == 0
+    assert "predicted masks" in capsys.readouterr().out
+
+
 # ---------------------------------------------------------------------------- config
 
 

@@ -207,3 +207,79 @@ def miou_of(pred: Any, target: Any, num_classes: int, ignore_index: int = IGNORE
         ignore_index: target value to skip.
     """
     return ConfusionMatrix(num_classes, ignore_index).update(pred, target).miou()
+
+
+class GraspTally:
+    """How well predicted masks serve grasp selection, frame by frame.
+
+    Segmentation scores alone do not say whether a robot gets its grasps: a mask can score a
+    good mIoU and still give ``select`` one side only, or put a grasp on the inner edge next
+    to the outer one. Per frame this runs ``graspsel.select`` (default settings) on the
+    predicted mask and on the labels, and counts:
+
+    - ``two_grasps``: frames where the predicted mask gives both grasps;
+    - ``two_grasps_on_labels``: the same on the exact labels (what the frames allow);
+    - ``near_true_outer_edge``: selected grasp pixels with a labelled outer-edge pixel within
+      ``radius`` pixels (Chebyshev distance), out of ``grasps``.
+    """
+
+    def __init__(self, *, outer_class: int = 1, radius: int = 3) -> None:
+        if radius < 0:
+            raise ValueError(f"radius must be non-negative, got {radius}")
+        self.outer_class = int(outer_class)
+        self.radius = int(radius)
+        self.frames = self.two_grasps = self.two_grasps_on_labels = 0
+        self.grasps = self.near_true_outer_edge = 0
+
+    def update(self, pred: Any, label: Any, depth: Any, camera: Any, *,
+               T_base_camera: Any = None, depth_scale: float | None = None) -> GraspTally:
+        """Count one frame.
+
+        Args:
+            pred: (H, W) predicted class indices.
+            label: (H, W) labels of the frame (255 = ignore).
+            depth: (H, W) depth as ``graspsel.select`` takes it (float metres, or integer
+                sensor units with ``depth_scale``).
+            camera: the frame's ``graspsel.Camera``.
+            T_base_camera: optional 4x4 camera pose.
+            depth_scale: metres per depth unit of integer depth.
+        """
+        from graspsel import select
+
+        pred = np.ascontiguousarray(np.asarray(pred), dtype=np.uint8)
+        label = np.ascontiguousarray(np.asarray(label), dtype=np.uint8)
+        if pred.shape != label.shape:
+            raise ValueError(f"pred has shape {pred.shape}, label {label.shape}; they must match")
+        kw: dict[str, Any] = {"camera": camera}
+        if T_base_camera is not None:
+            kw["T_base_camera"] = np.asarray(T_base_camera, dtype=np.float64)
+        if depth_scale is not None:
+            kw["depth_scale"] = depth_scale
+        grasps = select(pred, depth, **kw)
+        self.frames += 1
+        self.two_grasps += len(grasps) == 2
+        self.two_grasps_on_labels += len(select(label, depth, **kw)) == 2
+        r, (h, w) = self.radius, label.shape
+        for g in grasps:
+            u, v = g.pixel
+            window = label[max(v - r, 0):min(v + r + 1, h), max(u - r, 0):min(u + r + 1, w)]
+            self.grasps += 1
+            self.near_true_outer_edge += bool((window == self.outer_class).any())
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """Counts and shares (None where nothing was counted), JSON-ready."""
+
+        def share(k: int, n: int) -> float | None:
+            return k / n if n else None
+
+        return {
+            "frames": self.frames,
+            "two_grasps": self.two_grasps,
+            "two_grasps_rate": share(self.two_grasps, self.frames),
+            "two_grasps_on_labels": self.two_grasps_on_labels,
+            "grasps": self.grasps,
+            "near_true_outer_edge": self.near_true_outer_edge,
+            "near_true_outer_edge_rate": share(self.near_true_outer_edge, self.grasps),
+            "radius_px": self.radius,
+        }

@@ -23,6 +23,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="dataset format (default: the checkpoint's config, else folder)")
     p.add_argument("--json", action="store_true",
                    help='print {"miou", "pixel_accuracy", "iou": {class: value}} as JSON')
+    p.add_argument("--grasps", action="store_true",
+                   help="also run graspsel.select on every predicted mask and on the labels: "
+                   "frames with two grasps, and grasps within 3 px of a labelled outer edge "
+                   "(folder datasets with depth)")
     p.add_argument("--out", help="folder for confusion.png and metrics.json")
     p.add_argument("--device", help="torch device (default: CUDA if available)")
     p.set_defaults(func=run)
@@ -61,10 +65,15 @@ def run(args: argparse.Namespace) -> int:
     net = TensorModel(NormalizedModel(model, ckpt["normalization"])).to(device)
     loader = torch.utils.data.DataLoader(dataset, batch_size=1,
                                          num_workers=config["data"]["workers"])
+    on_frame, tally = None, None
+    if args.grasps:
+        on_frame, tally = _grasp_counter(dataset, config)
     cm = evaluate(net, loader, device, num_classes, pad_multiple=config["eval"]["pad_multiple"],
-                  rgb_fill=ckpt["normalization"]["rgb_mean"])
+                  rgb_fill=ckpt["normalization"]["rgb_mean"], on_frame=on_frame)
     names = class_names_of(config, dataset)
     scores = cm.to_dict(names)
+    if tally is not None:
+        scores["grasps"] = tally.to_dict()
     if args.out:
         out = Path(args.out)
         cm.save_png(out / "confusion.png", names)
@@ -84,4 +93,34 @@ def run(args: argparse.Namespace) -> int:
             print(f"  IoU {name:<14} {pct(v)} %")
         print(f"  mIoU {'':<13} {pct(scores['miou'])} %")
         print(f"  PA   {'':<13} {pct(scores['pixel_accuracy'])} %")
+        if tally is not None:
+            g = scores["grasps"]
+            print(f"  two grasps on {g['two_grasps']} of {g['frames']} predicted masks "
+                  f"({g['two_grasps_on_labels']} on the labels); {g['near_true_outer_edge']} of "
+                  f"{g['grasps']} grasps within {g['radius_px']} px of a labelled outer edge")
     return 0
+
+
+def _grasp_counter(dataset, config):
+    """An ``on_frame`` callback for :func:`evaluate` that feeds a GraspTally, and the tally.
+
+    The loader runs in dataset order with batch size 1, so the i-th call is frame i.
+    """
+    from graspsel.metrics import GraspTally
+
+    if config["data"]["format"] != "folder" or config["data"]["modality"] != "depth":
+        raise ValueError("--grasps: needs a folder dataset with depth (grasps need metric depth)")
+    if config["data"]["resize"] is not None:
+        raise ValueError("--grasps: the checkpoint's config resizes frames (data.resize), so "
+                         "the frames' cameras no longer fit them")
+    tally = GraspTally()
+    counter = iter(range(len(dataset)))
+
+    def on_frame(batch, pred):
+        i = next(counter)
+        meta = dataset.meta(i)
+        depth = batch["depth"][0, 0].cpu().numpy()  # metres, 0 = hole
+        tally.update(pred[0].cpu().numpy(), batch["label"][0].cpu().numpy(), depth,
+                     dataset.camera(i), T_base_camera=meta.get("T_base_camera"))
+
+    return on_frame, tally

@@ -392,6 +392,7 @@ def evaluate(
     *,
     pad_multiple: int = 16,
     rgb_fill: Any = (0.485, 0.456, 0.406),
+    on_frame: Callable[[dict[str, Any], Tensor], None] | None = None,
 ) -> ConfusionMatrix:
     """Segment every frame of ``loader`` at its full size and count a confusion matrix (summed
     over processes under torch.distributed).
@@ -408,6 +409,8 @@ def evaluate(
         num_classes: number of classes.
         pad_multiple: the encoder's output stride.
         rgb_fill: the padding colour in [0, 1].
+        on_frame: called with each batch and its predicted class indices (N, H, W), e.g. to
+            score the grasps the predictions give (``graspsel eval --grasps``).
     """
     was_training = model.training if isinstance(model, nn.Module) else False
     if isinstance(model, nn.Module):
@@ -424,7 +427,10 @@ def evaluate(
             rgb = nn.functional.pad(rgb - fill, (0, pw, 0, ph)) + fill
             depth = nn.functional.pad(depth, (0, pw, 0, ph))
         logits = model(rgb, depth)[..., :h, :w]
-        cm.update(logits.argmax(1), label)
+        pred = logits.argmax(1)
+        cm.update(pred, label)
+        if on_frame is not None:
+            on_frame(batch, pred)
     if was_training and isinstance(model, nn.Module):
         model.train()
     return cm.all_reduce()
