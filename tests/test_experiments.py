@@ -152,3 +152,154 @@ def test_load_regressor_refuses_a_segmentation_checkpoint(tmp_path):
                            normalization=default_normalization())
     with pytest.raises(ValueError, match="not a grasp_regressor"):
         gr.load_regressor(path)
+
+
+# --- the runner ------------------------------------------------------------------------------
+
+def _runner():
+    from benchmarks import experiments
+
+    return experiments
+
+
+def _tiny_checkpoint(path):
+    from graspsel.checkpoint import default_normalization, save_checkpoint
+
+    torch.manual_seed(0)
+    model = create("bifcnet", backbone="resnet18_slim", decoder_channels=16)
+    norm = {**default_normalization(), "depth_mean": [1.0], "depth_std": [0.5]}
+    return save_checkpoint(path, model_name="bifcnet", model_kwargs=model.registry_kwargs,
+                           state_dict=model.state_dict(), normalization=norm)
+
+
+def test_rows_are_picked_by_name_or_table():
+    ex = _runner()
+    names = [r.name for r in ex.pick_rows(["V", "L-labels"])]
+    assert names == ["V-select", "V-random", "V-regression", "L-labels"]
+    assert {r.table for r in ex.pick_rows(["all"])} >= {"III", "IV", "V", "beyond"}
+    with pytest.raises(SystemExit, match="--rows: no row or table 'VI'"):
+        ex.pick_rows(["VI"])
+    # Every paper row carries the paper's success; shared rows name an existing row.
+    by = ex.rows_by_name()
+    assert all(r.paper is not None for r in ex.ROWS if r.table in ("III", "IV", "V"))
+    assert all(r.same_as in by for r in ex.ROWS if r.same_as)
+    assert all(r.model in ex.RECIPES for r in ex.ROWS if r.table in ("III", "IV"))
+
+
+def test_select_options_are_detected():
+    ex = _runner()
+    assert ex.select_has("flatness") and ex.select_has("radius")
+    assert not ex.select_has("no_such_option")
+
+
+def test_prepare_data_links_frames_and_writes_splits_without_touching_the_base(tmp_path):
+    from graspsel.data.folder import read_frame
+
+    ex = _runner()
+    base = write_tiny_dataset(tmp_path / "base", n_train=4, n_test=2)
+    before = sorted(p.relative_to(base) for p in base.rglob("*"))
+    root = ex.prepare_data(tmp_path / "exp", base, log=lambda _s: None)
+    assert sorted(p.relative_to(base) for p in base.rglob("*")) == before
+    assert (root / "train150.txt").read_text().split() == ["0000", "0001", "0002", "0003"]
+    assert (root / "test.txt").read_text().split() == ["0004", "0005"]
+    a, _ = read_frame(root, "0004")
+    b, _ = read_frame(base, "0004")
+    assert np.array_equal(a["label"], b["label"]) and np.array_equal(a["depth"], b["depth"])
+    ex.prepare_data(tmp_path / "exp", base, log=lambda _s: None)  # again: nothing breaks
+
+
+def test_a_recipe_trains_with_graspsel_train_once_and_is_scored(tmp_path, monkeypatch):
+    ex = _runner()
+    base = write_tiny_dataset(tmp_path / "base", n_train=4, n_test=2)
+    out = tmp_path / "exp"
+    data = ex.prepare_data(out, base, log=lambda _s: None)
+    monkeypatch.setitem(ex.RECIPES, "tiny", ex.Recipe("train150", "none", ("train.epochs=1",),
+                                                      config="training/configs/tiny.yaml"))
+    best = ex.train_recipe("tiny", out, data, log=lambda _s: None)
+    assert best == out / "models" / "tiny" / "best.pt" and best.exists()
+    m = ex.segmentation_metrics(best, data, out)
+    assert 0 <= m["miou"] <= 1 and 0 <= m["pixel_accuracy"] <= 1 and m["frames"] == 2
+
+    def no_run(*a, **k):
+        raise AssertionError("a finished model or a cached score ran a command again")
+
+    monkeypatch.setattr(ex.subprocess, "run", no_run)
+    assert ex.train_recipe("tiny", out, data, log=lambda _s: None) == best
+    assert ex.segmentation_metrics(best, data, out) == m
+
+
+def test_trials_are_appended_resumed_cached_and_go_stale(tmp_path, monkeypatch):
+    import graspsel.sim.reference as reference
+    import graspsel.synth.scene as synth_scene
+
+    ex = _runner()
+    calls = []
+
+    def fake_reference(scene, cache_dir=None, **kw):
+        calls.append(int(scene.params.seed))
+        return {"coverage": 0.5, "best": 0, "pairs": [], "trials": []}
+
+    # The reference pairs are the sim's (tested there); here they only cost time.
+    monkeypatch.setattr(reference, "scene_reference", fake_reference)
+    out = tmp_path / "exp"
+    ckpt = _tiny_checkpoint(tmp_path / "seg.pt")
+    by = ex.rows_by_name()
+    rows = [by["L-labels"], by["V-random"]]
+    ckpts = {r.name: ex.model_path(r, out, ckpt) for r in ex.ROWS}
+    kw = dict(trials=1, size=(96, 128), out=out, ckpts=ckpts, reference_cache=None,
+              drape_steps=10, trial_kwargs={"move_steps": 4, "final_steps": 4},
+              log=lambda _s: None)
+    ex.run_rows(rows, **kw)
+    lines = {r.name: (out / "rows" / r.name / "trials.jsonl").read_text().splitlines()
+             for r in rows}
+    assert all(len(v) == 1 for v in lines.values())
+    lab = json.loads(lines["L-labels"][0])
+    assert lab["index"] == 0 and lab["reference_coverage"] == 0.5
+    assert isinstance(lab["trial"]["success"], bool)
+    if lab["trial"].get("failure") != "no grasps":
+        assert len(lab["grasps"]) == 2 and all(len(g) == 4 for g in lab["grasps"])
+    assert len(list((out / "scenes").rglob("*.pkl.z"))) == 1
+    assert len(list((out / "masks").rglob("*.npz"))) == 1
+    # Resumed: nothing is run again, and the scene is not generated again.
+    monkeypatch.setattr(synth_scene, "generate_scene",
+                        lambda *a, **k: pytest.fail("scene regenerated"))
+    ex.run_rows(rows, **kw)
+    assert {r.name: (out / "rows" / r.name / "trials.jsonl").read_text().splitlines()
+            for r in rows} == lines
+    assert len(calls) == 1
+    # A torn last line (a kill mid-write) is ignored, and that scene runs again.
+    with open(out / "rows" / "L-labels" / "trials.jsonl", "a") as f:
+        f.write('{"index": 1, "tri')
+    assert set(ex.read_lines(out / "rows" / "L-labels" / "trials.jsonl",
+                             lab["identity"])) == {0}
+    summary = ex.summarise([*rows, by["III-150-none"]], trials=1, size=(96, 128), out=out,
+                           ckpts=ckpts, seg={}, trial_kwargs=kw["trial_kwargs"])
+    s = summary["rows"]["L-labels"]
+    assert s["n"] == 1 and s["success"]["k"] == int(lab["trial"]["success"])
+    lo, hi = s["success"]["ci95"]
+    assert 0 <= lo < hi <= 1
+    assert summary["rows"]["III-150-none"]["n"] == 0
+    table = ex.markdown_table(summary)
+    assert "| III | 150 images, no augmentation | not run (65.25 %) |" in table
+    assert table.count("\n") == 2 + 3
+    # Another physics (the trial's sources changed): every line is stale.
+    monkeypatch.setattr(ex, "trial_key", lambda: "other")
+    stale = ex.summarise(rows, trials=1, size=(96, 128), out=out, ckpts=ckpts, seg={},
+                         trial_kwargs=kw["trial_kwargs"])
+    assert all(r["n"] == 0 for r in stale["rows"].values())
+
+
+def test_write_docs_replaces_only_the_marked_table(tmp_path):
+    ex = _runner()
+    doc = tmp_path / "e.md"
+    doc.write_text("intro\n<!-- experiments:table -->\nOLDTABLE\n"
+                   "<!-- /experiments:table -->\nend\n")
+    summary = {"physics": "abc", "size": [480, 640], "eval_dataset_seed": 10000, "trials": 3,
+               "rows": {}}
+    ex.write_docs(summary, doc, tmp_path / "img" / "x.png", "python benchmarks/experiments.py")
+    text = doc.read_text()
+    assert text.startswith("intro\n") and text.endswith("end\n") and "OLDTABLE" not in text
+    assert "python benchmarks/experiments.py" in text and "](img/x.png)" in text
+    doc.write_text("no markers")
+    with pytest.raises(ValueError, match="markers"):
+        ex.write_docs(summary, doc, tmp_path / "x.png", "cmd")

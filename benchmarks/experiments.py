@@ -1,0 +1,829 @@
+"""The paper's ablation Tables III, IV and V (and rows beyond the paper) reproduced with the
+simulated grasp-and-unfold trial on held-out synthetic scenes: trains each row's model with
+`graspsel train`, scores its masks (mIoU, PA), runs the trials, and writes the table. Every
+step is resumable from its outputs (models, segmentation metrics, one JSON line per trial).
+
+    # the rows that need no training (the shipped model, random points, the regression
+    # baseline, the options beyond the paper), 100 trials each, 2 processes:
+    OMP_NUM_THREADS=1 nohup python benchmarks/experiments.py --rows V beyond --trials 100 \\
+        --workers 2 > out/experiments/run.log 2>&1 &
+    # Tables III and IV (trains five models first; hours on a 2-core CPU):
+    python benchmarks/experiments.py --rows III IV --train --trials 100
+    # the table and plot from what has been run so far:
+    python benchmarks/experiments.py --summary-only --write-docs
+
+See docs/experiments.md for the rows, the sizes chosen and the results.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import hashlib
+import json
+import pickle
+import subprocess
+import sys
+import time
+import zlib
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+# Run as a script: the repository root makes `benchmarks` importable.
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.baselines.random_grasps import random_grasps  # noqa: E402
+from benchmarks.trial_eval import EVAL_DATASET_SEED, _well, mcnemar, wilson  # noqa: E402
+
+# The lead's dataset (docs/model-card.md): seed 2, scenes 0-249 train, 250-299 test.
+BASE_DATA = ROOT / "out" / "data" / "synth480v2"
+# Table III's 450-image row needs 200 scenes more than BASE_DATA trains on; they come from
+# this dataset seed (its own stream: no other dataset of the project uses it).
+EXTRA_SEED = 3
+EXTRA_COUNT = 200
+# Where the trial evaluation (benchmarks/trial_eval.py) caches each scene's best-pair
+# reference; the experiments read it (and add to it) rather than run the reference pairs again.
+REFERENCE_CACHE = ROOT / "out" / "sim" / "eval" / "reference"
+RECIPE = "training/configs/experiments-bifcnet.yaml"
+THRESHOLDS = (0.8, 0.9, 0.95)
+# Sources whose change changes a trial's outcome: the scene generator and the trial.
+SCENE_SOURCES = ("synth/scene.py", "synth/cloth.py", "synth/garment.py", "synth/render.py",
+                 "synth/kinect.py")
+TRIAL_SOURCES = ("sim/trial.py", "sim/reference.py")
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How a row's segmentation model is trained: the recipe, the split and overrides."""
+
+    split: str
+    augment: str
+    overrides: tuple[str, ...] = ()
+    config: str = RECIPE
+
+
+# One trained model may serve several rows (the paper's main model is the first row of
+# Table III, the last of Table IV and the first of Table V).
+RECIPES = {
+    "bifcnet-150-adversarial": Recipe("train150", "adversarial"),
+    "bifcnet-150-none": Recipe("train150", "none"),
+    # The paper trains 450 images for a third of the epochs "for a fair comparison".
+    "bifcnet-450-none": Recipe("train450", "none", ("train.epochs=20",)),
+    "rgb-150-adversarial": Recipe("train150", "adversarial",
+                                  ("model.name=deeplabv3plus_rgb", "data.modality=none")),
+    "stacking-150-adversarial": Recipe("train150", "adversarial", ("model.name=stacking",)),
+}
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of a table: where its grasps come from, and the paper's figures beside it.
+
+    Attributes:
+        name: the row's key (folder name under out/experiments/rows/).
+        table: "III", "IV", "V", "beyond" or "reference".
+        label: what the Markdown table shows.
+        grasps: "pipeline" (graspsel.Pipeline on the model's masks), "random" (a random
+            outer-edge pixel per side of the model's mask), "regression" (the regression
+            baseline) or "labels" (select on the scene's exact labels).
+        model: a key of RECIPES, "shipped" (Segmenter.default() or --checkpoint) or None.
+        select: options of graspsel.select (through Pipeline).
+        pipeline: options of graspsel.Pipeline itself (min_outer_prob).
+        needs: select options that must exist for the row to run (others' work in progress).
+        pick: rank of the grasp used per side when the selection returns ranked candidates
+            (top_k rows: 1 is the second best, as if the robot's IK rejected the first).
+        paper: the paper's (mIoU %, PA %, success %) or None.
+        same_as: a row whose model and trials this row shares (the paper repeats its main
+            model in several tables).
+    """
+
+    name: str
+    table: str
+    label: str
+    grasps: str
+    model: str | None
+    select: Mapping[str, Any] = field(default_factory=dict)
+    pipeline: Mapping[str, Any] = field(default_factory=dict)
+    needs: tuple[str, ...] = ()
+    pick: int = 0
+    paper: tuple[float | None, float | None, float] | None = None
+    same_as: str | None = None
+
+
+PAPER_MAIN = (85.13, 97.95, 84.0)
+ROWS = [
+    Row("III-150-adversarial", "III", "150 images, adversarial augmentation", "pipeline",
+        "bifcnet-150-adversarial", paper=PAPER_MAIN),
+    Row("III-150-none", "III", "150 images, no augmentation", "pipeline", "bifcnet-150-none",
+        paper=(65.25, 79.68, 57.0)),
+    Row("III-450-none", "III", "450 images, no augmentation", "pipeline", "bifcnet-450-none",
+        paper=(76.18, 95.67, 74.0)),
+    Row("IV-rgb", "IV", "RGB only (DeepLab V3+)", "pipeline", "rgb-150-adversarial",
+        paper=(76.98, 96.8, 73.0)),
+    Row("IV-stacking", "IV", "RGB-D, stacking", "pipeline", "stacking-150-adversarial",
+        paper=(81.21, 97.35, 79.0)),
+    Row("IV-fcf", "IV", "RGB-D, FCF (BiFCNet)", "pipeline", "bifcnet-150-adversarial",
+        paper=PAPER_MAIN, same_as="III-150-adversarial"),
+    Row("V-select", "V", "shipped BiFCNet + selection rule (the target row)", "pipeline",
+        "shipped", paper=PAPER_MAIN),
+    Row("V-random", "V", "shipped BiFCNet + random outer-edge point per side", "random",
+        "shipped", paper=(85.13, 97.95, 57.0)),
+    Row("V-regression", "V", "ResNet-18 regressing the two grasps from RGB-D", "regression",
+        None, paper=(None, None, 61.0)),
+    Row("B-circular", "beyond", "shipped BiFCNet + selection, circular F", "pipeline",
+        "shipped", select={"flatness": "circular"}),
+    Row("B-prob-0.5", "beyond", "shipped BiFCNet + selection, outer-edge prob >= 0.5",
+        "pipeline", "shipped", pipeline={"min_outer_prob": 0.5}),
+    Row("B-prob-0.8", "beyond", "shipped BiFCNet + selection, outer-edge prob >= 0.8",
+        "pipeline", "shipped", pipeline={"min_outer_prob": 0.8}),
+    Row("L-labels", "reference", "selection rule on the exact labels (no model)", "labels",
+        None),
+]
+# Rows that switch on once graspsel.select has their option; filled from the status board's
+# signature (see add_option_rows).
+OPTION_ROWS: list[Row] = []
+
+
+def rows_by_name() -> dict[str, Row]:
+    return {r.name: r for r in [*ROWS, *OPTION_ROWS]}
+
+
+def select_has(option: str) -> bool:
+    """Whether graspsel.select accepts the keyword ``option`` at all."""
+    import graspsel
+
+    try:
+        graspsel.select(np.zeros((1, 1), np.uint8), np.zeros((1, 1), np.float32),
+                        **{option: None})
+    except TypeError as exc:
+        return "unexpected keyword" not in str(exc)
+    except ValueError:
+        return True  # known; only the probe value was refused
+    return True
+
+
+# --- keys: what a result depends on ----------------------------------------------------------
+
+def _sha(paths: Iterable[Path], n: int = 12) -> str:
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:n]
+
+
+def scene_key() -> str:
+    """A hash of the scene generator's sources: cached scenes are valid while it holds."""
+    pkg = ROOT / "python" / "graspsel"
+    return _sha(pkg / s for s in SCENE_SOURCES)
+
+
+def trial_key() -> str:
+    """A hash of the generator's and the trial's sources: trials scored under another physics
+    are stale (the sim helper changes the trial; such rows must be rerun)."""
+    pkg = ROOT / "python" / "graspsel"
+    return _sha(pkg / s for s in (*SCENE_SOURCES, *TRIAL_SOURCES))
+
+
+def file_sha(path: Path) -> str:
+    return _sha([path]) if path.is_file() else "missing"
+
+
+# --- data ------------------------------------------------------------------------------------
+
+def _link(src: Path, dst: Path) -> None:
+    if not dst.exists():
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        os.symlink(os.path.relpath(src, dst.parent), dst)
+
+
+def prepare_data(out: Path, base: Path = BASE_DATA, *, extra: bool = False,
+                 size: Sequence[int] = (480, 640), log: Any = print) -> Path:
+    """The experiments' dataset folder: links to ``base``'s frames with split files
+    train150.txt (the first 150 training scenes), train.txt (all of base's), test.txt (base's),
+    and with ``extra`` also EXTRA_COUNT scenes of dataset seed EXTRA_SEED (generated here,
+    resumable) and train450.txt (base's 250 + those). Nothing is written into ``base``.
+
+    Args:
+        out: the experiments folder (data goes to out/data/).
+        base: the lead's dataset.
+        extra: also make the 450-image split.
+        size: image size of the extra scenes (base's).
+        log: progress lines.
+    """
+    from graspsel.io import atomic_write
+
+    root = out / "data" / "experiments"
+    train = (base / "train.txt").read_text().split()
+    test = (base / "test.txt").read_text().split()
+    for name in [*train, *test]:
+        for sub, ext in (("rgb", "png"), ("depth", "png"), ("label", "png"), ("meta", "json")):
+            _link(base / sub / f"{name}.{ext}", root / sub / f"{name}.{ext}")
+    splits = {"train150": train[:150], "train": train, "test": test}
+    if extra:
+        src = out / "data" / f"extra_seed{EXTRA_SEED}"
+        names = [f"{i:06d}" for i in range(EXTRA_COUNT)]
+        if not all((src / "meta" / f"{n}.json").exists() for n in names):
+            log(f"generating {EXTRA_COUNT} scenes of seed {EXTRA_SEED} into {src}")
+            subprocess.run([sys.executable, "-m", "graspsel.cli", "synth", "--out", str(src),
+                            "--count", str(EXTRA_COUNT), "--seed", str(EXTRA_SEED), "--size",
+                            str(size[0]), str(size[1]), "--train-fraction", "1",
+                            "--no-progress"], check=True)
+        for n in names:
+            for sub, ext in (("rgb", "png"), ("depth", "png"), ("label", "png"),
+                             ("meta", "json")):
+                _link(src / sub / f"{n}.{ext}", root / sub / f"s{EXTRA_SEED}_{n}.{ext}")
+        splits["train450"] = train + [f"s{EXTRA_SEED}_{n}" for n in names]
+    for split, names in splits.items():
+        with atomic_write(root / f"{split}.txt", "w") as f:
+            f.write("".join(f"{n}\n" for n in names))
+    return root
+
+
+# --- models ----------------------------------------------------------------------------------
+
+def train_recipe(key: str, out: Path, data: Path, log: Any = print) -> Path:
+    """Train (or resume) RECIPES[key] with `graspsel train` into out/models/KEY; returns its
+    best.pt. A finished run (last.pt at the schedule's end) is not touched."""
+    import torch
+
+    recipe = RECIPES[key]
+    run = out / "models" / key
+    last, best = run / "last.pt", run / "best.pt"
+    cmd = [sys.executable, "-m", "graspsel.cli", "train", "--config", str(ROOT / recipe.config),
+           "--data", str(data), "--out", str(run), "--augment", recipe.augment,
+           f"data.train_split={recipe.split}", "data.val_split=test", *recipe.overrides]
+    if last.exists():
+        ck = torch.load(last, map_location="cpu", weights_only=True)
+        total = int(ck["config"]["train"]["epochs"])
+        if int(ck["epoch"]) >= total and best.exists():
+            return best
+        cmd += ["--resume", str(last)]
+    log(" ".join(cmd))
+    subprocess.run(cmd, check=True)
+    return best
+
+
+def model_path(row: Row, out: Path, shipped: Path | None) -> Path | None:
+    """The checkpoint a row's grasps come from (None for the exact labels)."""
+    if row.grasps == "labels":
+        return None
+    if row.grasps == "regression":
+        return out / "models" / "regression" / "last.pt"
+    if row.model == "shipped":
+        from graspsel.segmenter import default_weights_path
+
+        return Path(shipped) if shipped else default_weights_path()
+    return out / "models" / str(row.model) / "best.pt"
+
+
+# The regression baseline's recipe (docs/experiments.md says why these sizes).
+REGRESSION = {"epochs": 20, "batch_size": 8, "lr": 1e-3, "input_size": (120, 160), "seed": 0}
+
+
+def train_regression(out: Path, base: Path = BASE_DATA, log: Any = print) -> Path:
+    """Train (or resume) the regression baseline on base's training scenes."""
+    from benchmarks.baselines.grasp_regression import train_regressor
+
+    train = (base / "train.txt").read_text().split()
+    test = (base / "test.txt").read_text().split()
+    return train_regressor(base, out / "models" / "regression", train_names=train,
+                           val_names=test, threads=1, log=log, **REGRESSION)
+
+
+def segmentation_metrics(ckpt: Path, data: Path, out: Path) -> dict[str, Any]:
+    """mIoU, PA and per-class IoU of a checkpoint on data's test split (`graspsel eval`),
+    cached per checkpoint hash."""
+    cache = out / "segmentation" / f"{file_sha(ckpt)}.json"
+    if cache.exists():
+        return json.loads(cache.read_text())
+    res = subprocess.run([sys.executable, "-m", "graspsel.cli", "eval", "--checkpoint",
+                          str(ckpt), "--data", str(data), "--split", "test", "--json",
+                          "--device", "cpu"], check=True, capture_output=True, text=True)
+    metrics = json.loads(res.stdout)
+    metrics["frames"] = len((data / "test.txt").read_text().split())
+    metrics["checkpoint"] = str(ckpt)
+    from graspsel.io import write_json
+
+    write_json(cache, metrics)
+    return metrics
+
+
+# --- scenes, segmentations, trials -----------------------------------------------------------
+
+def load_scene(index: int, size: Sequence[int], cache: Path | None, drape_steps: int = 90):
+    """Held-out trial scene ``index`` (trial_eval's stream), from the cache when there."""
+    from graspsel.io import atomic_write
+    from graspsel.synth.dataset import scene_seed
+    from graspsel.synth.scene import generate_scene
+
+    seed = scene_seed(EVAL_DATASET_SEED, index)
+    path = None
+    if cache is not None:
+        path = cache / scene_key() / f"{seed}_{size[0]}x{size[1]}_{drape_steps}.pkl.z"
+        if path.exists():
+            # Our own cache of our own scenes (a local speed-up, never shipped or shared).
+            return pickle.loads(zlib.decompress(path.read_bytes()))
+    scene = generate_scene(seed, size=(int(size[0]), int(size[1])), drape_steps=drape_steps)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_write(path, "wb") as f:
+            f.write(zlib.compress(pickle.dumps(scene, protocol=5), 1))
+    return scene
+
+
+class CachedSegmenter:
+    """A segmenter whose masks and probabilities are kept on disk per scene, so that every row
+    on the same model segments each scene once. ``Pipeline`` calls it like a Segmenter."""
+
+    def __init__(self, segmenter: Any, folder: Path) -> None:
+        self.segmenter = segmenter
+        self.folder = folder
+        self.num_classes = getattr(segmenter, "num_classes", None)
+        self.module = getattr(segmenter, "module", None)
+        self.scene = ""
+        self.seconds = None
+
+    def predict(self, rgb, depth, *, return_probs=False):
+        path = self.folder / f"{self.scene}.npz"
+        if path.exists():
+            with np.load(path) as z:
+                mask, probs = z["mask"], z["probs"].astype(np.float32)
+            self.seconds = None
+        else:
+            t = time.perf_counter()
+            mask, probs = self.segmenter.predict(rgb, depth, return_probs=True)
+            self.seconds = time.perf_counter() - t
+            from graspsel.io import atomic_write
+
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_write(path, "wb") as f:
+                np.savez_compressed(f, mask=mask, probs=probs.astype(np.float16))
+        return (mask, probs) if return_probs else mask
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _segmenter(ckpt: Path, out: Path) -> CachedSegmenter:
+    key = f"seg:{ckpt}"
+    if key not in _WORKER:
+        from graspsel.segmenter import Segmenter
+
+        seg = Segmenter.from_checkpoint(ckpt, device="cpu")
+        _WORKER[key] = CachedSegmenter(seg, out / "masks" / file_sha(ckpt))
+    return _WORKER[key]
+
+
+def _regressor(ckpt: Path) -> Any:
+    key = f"reg:{ckpt}"
+    if key not in _WORKER:
+        from benchmarks.baselines.grasp_regression import load_regressor
+
+        _WORKER[key] = load_regressor(ckpt)
+    return _WORKER[key]
+
+
+def _tuples(grasps: Sequence[Any]) -> list[list[float]]:
+    return [[float(g.pixel[0]), float(g.pixel[1]), *map(float, g.direction)] for g in grasps]
+
+
+def _ranked(selection_grasps: Sequence[Any], pick: int) -> list[Any]:
+    """Per side, the grasp of rank ``pick`` among that side's ranked candidates."""
+    out = []
+    for side in ("left", "right"):
+        ranked = [g for g in selection_grasps if g.side == side]
+        if len(ranked) > pick:
+            out.append(ranked[pick])
+    return out
+
+
+def row_grasps(row: Row, scene: Any, ckpt: Path | None, out: Path) -> tuple[list[Any], dict]:
+    """A row's grasps on one scene (Grasp objects or (u, v, du, dv) tuples) and notes."""
+    import graspsel
+
+    info: dict[str, Any] = {}
+    seed = int(scene.params.seed)
+    if row.grasps == "labels":
+        g = graspsel.select(scene.label, scene.depth, camera=scene.camera,
+                            T_base_camera=scene.T_base_camera, **row.select)
+        return _ranked(g, row.pick), info
+    if row.grasps == "regression":
+        from graspsel.models.regressor import regressed_grasps
+
+        depth_m = scene.depth.astype(np.float32) * np.float32(0.001)
+        return regressed_grasps(_regressor(ckpt), scene.rgb, depth_m, camera=scene.camera,
+                                T_base_camera=scene.T_base_camera), info
+    seg = _segmenter(ckpt, out)
+    seg.scene = f"{seed}_{scene.label.shape[0]}x{scene.label.shape[1]}"
+    if row.grasps == "random":
+        mask = seg.predict(scene.rgb, scene.depth.astype(np.float32) * np.float32(0.001))
+        from graspsel.labels import OUTER_EDGE
+
+        rng = np.random.default_rng([seed, 1])
+        g = random_grasps(SimpleNamespace(label=mask, depth=scene.depth), rng, (OUTER_EDGE,))
+        info["segment_seconds"] = seg.seconds
+        return g or [], info
+    pipe = graspsel.Pipeline(seg, camera=scene.camera, T_base_camera=scene.T_base_camera,
+                             **row.pipeline, **row.select)
+    result = pipe.grasps(scene.rgb, scene.depth)
+    info.update(note=result.note, dropped_outer=result.dropped_outer,
+                select_seconds=result.timings["select"], segment_seconds=seg.seconds)
+    return _ranked(result.grasps, row.pick), info
+
+
+def run_trials(rows: Sequence[Row], index: int, *, size: Sequence[int], out: Path,
+               ckpts: Mapping[str, Path | None], reference_cache: Path | None,
+               drape_steps: int = 90, trial_kwargs: Mapping[str, Any] | None = None
+               ) -> dict[str, dict]:
+    """Every given row's trial on held-out scene ``index``: {row name: JSON line}."""
+    from graspsel.sim import trial
+    from graspsel.sim.reference import scene_reference
+
+    kw = dict(trial_kwargs or {})
+    t0 = time.perf_counter()
+    scene = load_scene(index, size, out / "scenes", drape_steps)
+    ref = scene_reference(scene, reference_cache, **kw)
+    common = {"index": index, "seed": int(scene.params.seed),
+              "reference_coverage": ref["coverage"], "scene_seconds": time.perf_counter() - t0}
+    lines = {}
+    for row in rows:
+        t1 = time.perf_counter()
+        grasps, info = row_grasps(row, scene, ckpts[row.name], out)
+        line = {**common, **info}
+        if len(grasps) != 2:
+            line["trial"] = {"success": False, "failure": "no grasps",
+                             "grasps_found": len(grasps)}
+        else:
+            r = trial(scene, grasps, reference_coverage=ref["coverage"], **kw).to_dict()
+            r.pop("grasp_points", None)
+            line["trial"] = r
+            line["grasps"] = grasps if isinstance(grasps[0], (tuple, list)) else _tuples(grasps)
+            line["grasps"] = [list(map(float, g)) for g in line["grasps"]]
+        line["seconds"] = time.perf_counter() - t1
+        lines[row.name] = line
+    return lines
+
+
+def row_identity(row: Row, ckpt: Path | None, trials: str, size: Sequence[int],
+                 trial_kwargs: Mapping[str, Any] | None) -> str:
+    """What a row's trial lines depend on: its spec, its model's bytes, the physics, the size;
+    a line with another identity is stale and is scored again."""
+    spec = {"grasps": row.grasps, "select": dict(row.select), "pipeline": dict(row.pipeline),
+            "pick": row.pick, "model": file_sha(ckpt) if ckpt else None, "physics": trials,
+            "size": list(size), "trial_kwargs": dict(trial_kwargs or {})}
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def read_lines(path: Path, identity: str) -> dict[int, dict]:
+    """A row's current trial lines by scene index (stale and torn lines ignored)."""
+    found: dict[int, dict] = {}
+    if not path.exists():
+        return found
+    for text in path.read_text().splitlines():
+        try:
+            line = json.loads(text)
+        except json.JSONDecodeError:
+            continue  # a line cut by a kill mid-write; that scene is run again
+        if line.get("identity") == identity:
+            found[int(line["index"])] = line
+    return found
+
+
+def _init_worker(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def _task(args: tuple) -> tuple[int, dict[str, dict]]:
+    rows, index, kwargs = args
+    return index, run_trials(rows, index, **kwargs)
+
+
+def run_rows(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Path,
+             ckpts: Mapping[str, Path | None], reference_cache: Path | None, workers: int = 1,
+             drape_steps: int = 90, trial_kwargs: Mapping[str, Any] | None = None,
+             log: Any = print) -> None:
+    """Run the missing trials of ``rows`` on scenes 0..trials-1, appending one JSON line per
+    trial to out/rows/ROW/trials.jsonl as each scene finishes (a killed run resumes)."""
+    from graspsel.io import dumps
+
+    physics = trial_key()
+    ids = {r.name: row_identity(r, ckpts[r.name], physics, size, trial_kwargs) for r in rows}
+    done = {r.name: read_lines(out / "rows" / r.name / "trials.jsonl", ids[r.name])
+            for r in rows}
+    todo = []
+    for i in range(trials):
+        missing = tuple(r for r in rows if i not in done[r.name])
+        if missing:
+            todo.append((missing, i, dict(size=tuple(size), out=out, ckpts=dict(ckpts),
+                                          reference_cache=reference_cache,
+                                          drape_steps=drape_steps,
+                                          trial_kwargs=trial_kwargs)))
+    log(f"{len(todo)} scenes to run for {', '.join(r.name for r in rows)}")
+    if not todo:
+        return
+    if workers > 1:
+        import multiprocessing as mp
+
+        pool = mp.get_context("spawn").Pool(workers, _init_worker, (1,))
+        results = pool.imap_unordered(_task, todo)
+    else:
+        pool, results = None, map(_task, todo)
+    try:
+        for index, lines in results:
+            for name, line in lines.items():
+                line["identity"] = ids[name]
+                path = out / "rows" / name / "trials.jsonl"
+                path.parent.mkdir(parents=True, exist_ok=True)
+                with open(path, "a") as f:
+                    f.write(dumps(line, indent=None) + "\n")
+            log(f"scene {index}: " + ", ".join(
+                f"{n} {'ok' if ln['trial']['success'] else ln['trial']['failure']}"
+                for n, ln in lines.items()))
+    finally:
+        if pool is not None:
+            pool.terminate()
+
+
+# --- summaries, table, plot ------------------------------------------------------------------
+
+def _rate(flags: Sequence[bool]) -> dict[str, Any]:
+    k, n = int(sum(flags)), len(flags)
+    return {"rate": k / n if n else None, "k": k, "n": n, "ci95": wilson(k, n)}
+
+
+def summarise_row(lines: Mapping[int, dict], trials: int) -> dict[str, Any]:
+    """Success and well-unfolded rates (Wilson 95 % intervals) over scenes 0..trials-1."""
+    got = [lines[i] for i in sorted(lines) if i < trials]
+    ts = [ln["trial"] for ln in got]
+    refs = [ln["reference_coverage"] for ln in got]
+    fails: dict[str, int] = {}
+    for t in ts:
+        if not t["success"]:
+            fails[t["failure"]] = fails.get(t["failure"], 0) + 1
+    seg = [ln["segment_seconds"] for ln in got if ln.get("segment_seconds")]
+    sel = [ln["select_seconds"] for ln in got if ln.get("select_seconds") is not None]
+    return {
+        "n": len(got),
+        "success": _rate([t["success"] for t in ts]),
+        "well_unfolded": {str(th): _rate([_well(t, th, r) for t, r in zip(ts, refs)])
+                          for th in THRESHOLDS},
+        "two_grasps": _rate([t.get("failure") != "no grasps" for t in ts]),
+        "coverage_median_of_successes": float(np.median(
+            [t["coverage"] for t in ts if t["success"]])) if any(t["success"] for t in ts)
+        else None,
+        "failures": fails,
+        "segment_seconds_median": float(np.median(seg)) if seg else None,
+        "select_seconds_median": float(np.median(sel)) if sel else None,
+    }
+
+
+def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Path,
+              ckpts: Mapping[str, Path | None], seg: Mapping[str, dict | None],
+              trial_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Every row's figures (rows without current trials: n = 0, "not run")."""
+    physics = trial_key()
+    by_name = rows_by_name()
+    lines: dict[str, dict[int, dict]] = {}
+    result: dict[str, Any] = {"trials": trials, "size": list(size), "physics": physics,
+                              "eval_dataset_seed": EVAL_DATASET_SEED, "rows": {}}
+    for row in rows:
+        src = by_name[row.same_as] if row.same_as else row
+        ident = row_identity(src, ckpts.get(src.name), physics, size, trial_kwargs)
+        lines[row.name] = read_lines(out / "rows" / src.name / "trials.jsonl", ident)
+        s = summarise_row(lines[row.name], trials)
+        s.update(table=row.table, label=row.label, paper=row.paper, model=row.model,
+                 checkpoint=str(ckpts.get(src.name)) if ckpts.get(src.name) else None,
+                 segmentation=seg.get(row.name), same_as=row.same_as,
+                 available=all(select_has(o) for o in row.needs))
+        result["rows"][row.name] = s
+    paired = {}
+    for base in ("V-select", "III-150-adversarial"):
+        if base not in lines:
+            continue
+        for name in lines:
+            if name == base or not lines[name] or not lines[base]:
+                continue
+            common = sorted(set(lines[base]) & set(lines[name]))
+            common = [i for i in common if i < trials]
+            if not common:
+                continue
+            a = [lines[base][i] for i in common]
+            b = [lines[name][i] for i in common]
+            paired[f"{base} vs {name}"] = {
+                "n": len(common),
+                "success": mcnemar([x["trial"]["success"] for x in a],
+                                   [x["trial"]["success"] for x in b]),
+                "well_unfolded_0.9": mcnemar(
+                    [_well(x["trial"], 0.9, x["reference_coverage"]) for x in a],
+                    [_well(x["trial"], 0.9, x["reference_coverage"]) for x in b]),
+            }
+    result["paired"] = paired
+    return result
+
+
+def _pct(rate: Mapping[str, Any]) -> str:
+    if not rate["n"]:
+        return "not run"
+    lo, hi = rate["ci95"]
+    return f"{100 * rate['rate']:.0f} % [{100 * lo:.0f}-{100 * hi:.0f}]"
+
+
+def markdown_table(summary: Mapping[str, Any]) -> str:
+    """The rows as one Markdown table, the paper's figures beside ours."""
+    head = ("| table | row | mIoU (paper) | PA (paper) | success, 95 % interval (paper) | "
+            "well unfolded 0.8 / 0.9 / 0.95 | n |\n"
+            "| --- | --- | --- | --- | --- | --- | --- |\n")
+    out = []
+    for s in summary["rows"].values():
+        paper = s["paper"] or (None, None, None)
+        segm = s["segmentation"]
+
+        def fig(ours: float | None, theirs: float | None) -> str:
+            a = "/" if ours is None else f"{100 * ours:.1f} %"
+            b = "" if theirs is None else f" ({theirs:g} %)"
+            return a + b
+
+        miou = fig(segm["miou"] if segm else None, paper[0])
+        pa = fig(segm["pixel_accuracy"] if segm else None, paper[1])
+        if s["n"] == 0:
+            why = "not run" if s["available"] else "not run (option not in select yet)"
+            success = why + ("" if paper[2] is None else f" ({paper[2]:g} %)")
+            well = "not run"
+        else:
+            success = _pct(s["success"]) + ("" if paper[2] is None else f" ({paper[2]:g} %)")
+            well = " / ".join(_pct(s["well_unfolded"][str(t)]).split(" [")[0]
+                              for t in THRESHOLDS)
+            well += f" ({_pct(s['well_unfolded']['0.9'])} at 0.9)"
+        if segm is None and s["model"] not in (None,) and s["n"] == 0:
+            miou = "not run" + ("" if paper[0] is None else f" ({paper[0]:g} %)")
+            pa = "not run" + ("" if paper[1] is None else f" ({paper[1]:g} %)")
+        out.append(f"| {s['table']} | {s['label']} | {miou} | {pa} | {success} | {well} | "
+                   f"{s['n']} |")
+    return head + "\n".join(out) + "\n"
+
+
+def plot(summary: Mapping[str, Any], path: Path) -> Path | None:
+    """Success and well-unfolded (0.9) per run row with 95 % intervals, the paper's success
+    as a marker; rows not run are left out."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    rows = [(n, s) for n, s in summary["rows"].items() if s["n"]]
+    if not rows:
+        return None
+    fig, ax = plt.subplots(figsize=(8, 0.5 * len(rows) + 1.5))
+    y = np.arange(len(rows))[::-1]
+    for dy, key, colour, label in ((0.15, "success", "tab:blue", "success (ours)"),
+                                   (-0.15, "well", "tab:green", "well unfolded, 0.9")):
+        rates = [s["success"] if key == "success" else s["well_unfolded"]["0.9"]
+                 for _, s in rows]
+        x = np.array([100 * r["rate"] for r in rates])
+        err = np.array([[100 * (r["rate"] - r["ci95"][0]), 100 * (r["ci95"][1] - r["rate"])]
+                        for r in rates]).T
+        ax.errorbar(x, y + dy, xerr=err, fmt="o", color=colour, capsize=3, label=label)
+    paper = [(yy, s["paper"][2]) for yy, (_, s) in zip(y, rows) if s["paper"]]
+    if paper:
+        ax.scatter([p for _, p in paper], [yy + 0.15 for yy, _ in paper], marker="x",
+                   color="black", zorder=3, label="paper's success (robot)")
+    ax.set_yticks(y)
+    ax.set_yticklabels([f"{s['table']}: {n} (n={s['n']})" for n, s in rows], fontsize=8)
+    ax.set_xlim(0, 100)
+    ax.set_xlabel("% of trials (95 % Wilson interval)")
+    ax.legend(fontsize=8, loc="lower left")
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_docs(summary: Mapping[str, Any], doc: Path, img: Path, command: str) -> None:
+    """Put the table (and the command that made it) between the markers of ``doc``."""
+    from graspsel.io import atomic_write
+
+    start, end = "<!-- experiments:table -->", "<!-- /experiments:table -->"
+    text = doc.read_text()
+    if start not in text or end not in text:
+        raise ValueError(f"{doc}: lacks the {start} ... {end} markers")
+    body = (f"{start}\n\nMade by `{command}` on "
+            f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} (physics {summary['physics']},"
+            f" scenes {summary['size'][0]}x{summary['size'][1]}, held-out stream "
+            f"{summary['eval_dataset_seed']}, up to {summary['trials']} trials a row).\n\n"
+            + markdown_table(summary) + "\n" + f"![rows]({os.path.relpath(img, doc.parent)})\n\n"
+            + end)
+    new = text[:text.index(start)] + body + text[text.index(end) + len(end):]
+    with atomic_write(doc, "w") as f:
+        f.write(new)
+
+
+# --- command line ----------------------------------------------------------------------------
+
+def pick_rows(names: Sequence[str]) -> list[Row]:
+    """Rows by name, or by table ("III", "IV", "V", "beyond", "reference", "all")."""
+    every = [*ROWS, *OPTION_ROWS]
+    chosen: list[Row] = []
+    for n in names:
+        match = [r for r in every if n in (r.name, r.table, "all")]
+        if not match:
+            raise SystemExit(f"experiments: error: --rows: no row or table {n!r}; rows: "
+                             + ", ".join(r.name for r in every))
+        chosen += [r for r in match if r not in chosen]
+    return chosen
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", nargs="+", default=["V", "beyond", "reference"],
+                    help="row names or tables (III, IV, V, beyond, reference, all)")
+    ap.add_argument("--trials", type=int, default=100, help="held-out scenes per row")
+    ap.add_argument("--size", type=int, nargs=2, default=(480, 640))
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "experiments")
+    ap.add_argument("--checkpoint", type=Path, help="the shipped model's rows use this "
+                    "checkpoint instead of Segmenter.default()")
+    ap.add_argument("--reference-cache", type=Path, default=REFERENCE_CACHE)
+    ap.add_argument("--workers", type=int, default=1, help="processes for the trials")
+    ap.add_argument("--train", action="store_true",
+                    help="train the recipes' models that are missing (Tables III, IV: hours)")
+    ap.add_argument("--no-regression-training", action="store_true",
+                    help="do not train the regression baseline when its model is missing")
+    ap.add_argument("--summary-only", action="store_true", help="run nothing, summarise")
+    ap.add_argument("--write-docs", action="store_true",
+                    help="write the table into docs/experiments.md and the plot to docs/img/")
+    args = ap.parse_args(argv)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    rows = pick_rows(args.rows)
+
+    def log(line: str) -> None:
+        print(f"{time.strftime('%H:%M:%S')} {line}", file=sys.stderr, flush=True)
+
+    data = None
+    if any(r.model in RECIPES for r in rows):
+        need_extra = args.train and any(RECIPES[r.model].split == "train450" for r in rows
+                                        if r.model in RECIPES)
+        data = prepare_data(out, extra=need_extra, size=args.size, log=log)
+    ckpts: dict[str, Path | None] = {r.name: model_path(r, out, args.checkpoint)
+                                     for r in [*ROWS, *OPTION_ROWS]}
+    runnable, seg = [], {}
+    for row in rows:
+        ckpt = ckpts[row.name]
+        if not args.summary_only and row.same_as is None:
+            if row.model in RECIPES and args.train and not ckpt.exists():
+                train_recipe(row.model, out, data, log)
+            if row.grasps == "regression" and not ckpt.exists() and \
+                    not args.no_regression_training:
+                train_regression(out, log=log)
+        if ckpt is not None and row.grasps != "regression" and ckpt.exists():
+            eval_data = data if row.model in RECIPES else BASE_DATA
+            seg[row.name] = (segmentation_metrics(ckpt, eval_data, out)
+                             if not args.summary_only
+                             else _cached_metrics(ckpt, out))
+        ok = ckpt is None or ckpt.exists()
+        if row.same_as is None and ok and all(select_has(o) for o in row.needs):
+            runnable.append(row)
+        elif row.same_as is None:
+            log(f"{row.name}: not run ({'no model ' + str(ckpt) if not ok else 'option missing'})")
+    if not args.summary_only and runnable:
+        run_rows(runnable, trials=args.trials, size=args.size, out=out, ckpts=ckpts,
+                 reference_cache=args.reference_cache, workers=args.workers, log=log)
+    summary = summarise(rows, trials=args.trials, size=args.size, out=out, ckpts=ckpts,
+                        seg=seg)
+    from graspsel.io import write_json
+
+    write_json(out / "summary.json", summary)
+    (out / "table.md").write_text(markdown_table(summary))
+    if args.write_docs:
+        img = plot(summary, ROOT / "docs" / "img" / "experiments.png")
+        cmd = "python benchmarks/experiments.py " + " ".join(
+            a for a in (argv if argv is not None else sys.argv[1:]))
+        write_docs(summary, ROOT / "docs" / "experiments.md",
+                   img or ROOT / "docs" / "img" / "experiments.png", cmd)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _cached_metrics(ckpt: Path, out: Path) -> dict | None:
+    cache = out / "segmentation" / f"{file_sha(ckpt)}.json"
+    return json.loads(cache.read_text()) if cache.exists() else None
+
+
+if __name__ == "__main__":
+    sys.exit(main())
