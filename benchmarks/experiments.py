@@ -302,19 +302,31 @@ def train_regression(out: Path, base: Path = BASE_DATA, log: Any = print) -> Pat
 
 
 def segmentation_metrics(ckpt: Path, data: Path, out: Path) -> dict[str, Any]:
-    """mIoU, PA and per-class IoU of a checkpoint on data's test split (`graspsel eval`),
-    cached per checkpoint hash."""
+    """mIoU, PA and per-class IoU of a checkpoint on data's test split, cached per checkpoint
+    hash: every frame segmented at full size by ``Segmenter`` (as the trials and users see it)
+    into one ``graspsel.metrics.ConfusionMatrix`` (the one `graspsel eval` and training use).
+
+    Not `graspsel eval` itself: it refuses the shipped weights-only checkpoint, whose config
+    lacks the data section.
+    """
+    from graspsel.io import write_json
+
     cache = out / "segmentation" / f"{file_sha(ckpt)}.json"
     if cache.exists():
         return json.loads(cache.read_text())
-    res = subprocess.run([sys.executable, "-m", "graspsel.cli", "eval", "--checkpoint",
-                          str(ckpt), "--data", str(data), "--split", "test", "--json",
-                          "--device", "cpu"], check=True, capture_output=True, text=True)
-    metrics = json.loads(res.stdout)
-    metrics["frames"] = len((data / "test.txt").read_text().split())
-    metrics["checkpoint"] = str(ckpt)
-    from graspsel.io import write_json
+    from graspsel.data.folder import read_frame
+    from graspsel.labels import CLASS_NAMES
+    from graspsel.metrics import ConfusionMatrix
+    from graspsel.segmenter import Segmenter
 
+    seg = Segmenter.from_checkpoint(ckpt, device="cpu")
+    names = (data / "test.txt").read_text().split()
+    cm = ConfusionMatrix(len(CLASS_NAMES))
+    for name in names:
+        sample, _ = read_frame(data, name)
+        cm.update(seg.predict(sample["rgb"], sample["depth"]), sample["label"])
+    metrics = cm.to_dict(list(CLASS_NAMES))
+    metrics.update(frames=len(names), checkpoint=str(ckpt), data=str(data))
     write_json(cache, metrics)
     return metrics
 
@@ -765,6 +777,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--no-regression-training", action="store_true",
                     help="do not train the regression baseline when its model is missing")
     ap.add_argument("--summary-only", action="store_true", help="run nothing, summarise")
+    ap.add_argument("--scenes-only", action="store_true",
+                    help="only generate and cache the held-out scenes 0..trials-1")
     ap.add_argument("--write-docs", action="store_true",
                     help="write the table into docs/experiments.md and the plot to docs/img/")
     args = ap.parse_args(argv)
@@ -774,6 +788,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def log(line: str) -> None:
         print(f"{time.strftime('%H:%M:%S')} {line}", file=sys.stderr, flush=True)
+
+    if args.scenes_only:
+        for i in range(args.trials):
+            load_scene(i, args.size, out / "scenes")
+            log(f"scene {i} cached")
+        return 0
 
     data = None
     if any(r.model in RECIPES for r in rows):
