@@ -145,55 +145,48 @@ impl Grid {
                 near[(r as usize / CELL) * gw + c as usize / CELL].get_or_insert((r, c));
             }
         }
-        let centre = |i: usize| {
-            (
-                (i / gw * CELL + CELL / 2) as i64,
-                (i % gw * CELL + CELL / 2) as i64,
-            )
-        };
-        let d2 = |i: usize, q: Option<(u32, u32)>| {
+        // Squared distance from the centre of cell (gr, gc) to q (none: infinitely far).
+        let d2 = |gr: usize, gc: usize, q: Option<(u32, u32)>| {
             q.map_or(i64::MAX, |(qr, qc)| {
-                let (r, c) = centre(i);
+                let (r, c) = ((gr * CELL + CELL / 2) as i64, (gc * CELL + CELL / 2) as i64);
                 (r - i64::from(qr)).pow(2) + (c - i64::from(qc)).pow(2)
             })
         };
-        let relax = |near: &mut [Option<(u32, u32)>], i: usize, from: [Option<usize>; 4]| {
-            for f in from.into_iter().flatten() {
-                if d2(i, near[f]) < d2(i, near[i]) {
-                    near[i] = near[f];
+        let relax =
+            |near: &mut [Option<(u32, u32)>], gr: usize, gc: usize, from: [Option<usize>; 4]| {
+                let i = gr * gw + gc;
+                for f in from.into_iter().flatten() {
+                    if d2(gr, gc, near[f]) < d2(gr, gc, near[i]) {
+                        near[i] = near[f];
+                    }
                 }
-            }
+            };
+        let at = |r: Option<usize>, c: Option<usize>| match (r, c) {
+            (Some(r), Some(c)) if c < gw => Some(r * gw + c),
+            _ => None,
         };
         for gr in 0..gh {
             for gc in 0..gw {
                 let up = gr.checked_sub(1);
-                let at = |r: Option<usize>, c: Option<usize>| match (r, c) {
-                    (Some(r), Some(c)) if c < gw => Some(r * gw + c),
-                    _ => None,
-                };
                 let from = [
                     at(Some(gr), gc.checked_sub(1)),
                     at(up, gc.checked_sub(1)),
                     at(up, Some(gc)),
                     at(up, Some(gc + 1)),
                 ];
-                relax(&mut near, gr * gw + gc, from);
+                relax(&mut near, gr, gc, from);
             }
         }
         for gr in (0..gh).rev() {
             for gc in (0..gw).rev() {
                 let down = (gr + 1 < gh).then_some(gr + 1);
-                let at = |r: Option<usize>, c: Option<usize>| match (r, c) {
-                    (Some(r), Some(c)) if c < gw => Some(r * gw + c),
-                    _ => None,
-                };
                 let from = [
                     at(Some(gr), Some(gc + 1)),
                     at(down, Some(gc + 1)),
                     at(down, Some(gc)),
                     at(down, gc.checked_sub(1)),
                 ];
-                relax(&mut near, gr * gw + gc, from);
+                relax(&mut near, gr, gc, from);
             }
         }
         work.grid_cells += 2 * (gh * gw) as u64;
@@ -395,10 +388,57 @@ pub fn outward_offsets(collar: &Collar, work: &mut Work) -> Option<Pooled<Offset
     let mut grid: Option<Grid> = None;
     let mut scratch = Scratch::default();
     let (mut queries, mut second, mut left) = (Pooled::new(), Pooled::new(), Pooled::new());
-    for (r, ks) in collar.outer_rows().iter().cloned() {
+    let rows = collar.outer_rows();
+    for (i, (r, ks)) in rows.iter().cloned().enumerate() {
         queries.clear();
-        let first = (FIRST_REACH * FIRST_REACH, FIRST_REACH);
-        queries.extend(ks.map(|k| (k, i64::from(collar.outer[k].1), first.0, first.1)));
+        // The outer pixels of the row above, if it is the previous row of outer pixels.
+        let above = match i.checked_sub(1).map(|j| &rows[j]) {
+            Some((ra, range)) if ra + 1 == r => range.clone(),
+            _ => 0..0,
+        };
+        let mut a = above.start;
+        for k in ks {
+            let x = i64::from(collar.outer[k].1);
+            // A pixel (r - 1, x') above, settled with offset (du, dv) to its inner pixel q,
+            // bounds this pixel's distance by its own distance to q, d² = (x − x' + du)² +
+            // (dv + 1)²: q is an inner pixel, so a reach of that is exact in one try, and
+            // tight (the distance grows by at most 1 per row).
+            while a < above.end && i64::from(collar.outer[a].1) < x - 1 {
+                a += 1;
+            }
+            let (mut r2, mut reach) = (i64::MAX, 0);
+            let mut b = a;
+            while b < above.end && i64::from(collar.outer[b].1) <= x + 1 {
+                let o = out[b];
+                let dc = (x - i64::from(collar.outer[b].1) + i64::from(o.du)).abs();
+                let dr = (i64::from(o.dv) + 1).abs();
+                if dc * dc + dr * dr < r2 {
+                    r2 = dc * dc + dr * dr;
+                    // √(a² + b²) ≤ a + b/2 for b ≤ a: a reach at least the distance without
+                    // a square root, at most 6 % wider.
+                    reach = dc.max(dr) + (dc.min(dr) + 1) / 2;
+                }
+                b += 1;
+            }
+            if r2 == i64::MAX {
+                // Nothing above: the grid's bound once it exists (exact in one try), else
+                // the first reach, which settles the top edge of a collar band.
+                r2 = match &grid {
+                    Some(grid) => {
+                        work.grid_cells += 1;
+                        grid.bound(r, x as usize)
+                    }
+                    None => {
+                        queries.push((k, x, FIRST_REACH * FIRST_REACH, FIRST_REACH));
+                        continue;
+                    }
+                };
+            }
+            if reach == 0 {
+                reach = isqrt(r2);
+            }
+            queries.push((k, x, r2, reach));
+        }
         second.clear();
         settle_row(
             &mut columns,
