@@ -4,6 +4,12 @@ tests, settling, spread and the 1-px perturbation flip rate. Resumable; prints J
 
     OMP_NUM_THREADS=1 nohup python benchmarks/trial_eval.py --scenes 100 \\
         --out out/sim/eval > out/sim/eval.log 2>&1 &
+
+``--legacy`` runs the same scenes, grasps and statistics through the trial as it was before
+issue 10 (an older checkout's ``graspsel`` first on PYTHONPATH, e.g. a ``git worktree`` of
+4132db2~1): its ``success`` is then the paper's criterion read literally on that trial (held at
+closing, off the hanger, collar above the hem, front facing the robot; ``success_v1`` keeps its
+own 50 %-coverage criterion), and the speed at scoring is measured from its last steps.
 """
 
 from __future__ import annotations
@@ -65,20 +71,118 @@ def _as_tuples(grasps):
     return [(float(g.pixel[0]), float(g.pixel[1]), *map(float, g.direction)) for g in grasps]
 
 
-def run_scene(index: int, size: tuple[int, int], cache: Path) -> dict:
+# The rest bound of the current trial (graspsel.sim.trial.REST_SPEED, m/s; the legacy package
+# has none), used to call a legacy trial's garment settled.
+LEGACY_REST_SPEED = 0.012
+LEGACY_WINDOW = 10
+
+
+def _legacy_trial(s, grasps, reference_coverage=None):
+    """The pre-issue-10 trial, its result put in the current result's terms (see the module
+    docstring); the RMS speed of its last LEGACY_WINDOW steps is recorded by wrapping
+    ``cloth.step``."""
+    from graspsel.sim import trial
+    from graspsel.synth import cloth
+
+    last: list[np.ndarray] = []
+    step = cloth.step
+
+    def recording(model, x, v, **kw):
+        out = step(model, x, v, **kw)
+        last.append(out[0])
+        del last[: -(LEGACY_WINDOW + 1)]
+        return out
+
+    cloth.step = recording
+    try:
+        r = trial(s, grasps)
+    finally:
+        cloth.step = step
+    d = r.to_dict()
+    d["success_v1"] = d["success"]
+    d["success"] = bool(all(r.held) and r.off_hanger and r.upright > 0 and r.facing > 0)
+    d["failure_v1"] = d["failure"]
+    if not d["success"]:
+        d["failure"] = (
+            "grasp missed"
+            if not all(r.held)
+            else "still on the hanger"
+            if not r.off_hanger
+            else "not unfolded"
+        )
+    else:
+        d["failure"] = ""
+    speeds = np.linalg.norm(last[-1] - last[0], axis=1) / ((len(last) - 1) / 60.0)
+    d["speed_rms"] = float(np.sqrt(np.mean(speeds**2)))
+    d["speed_max"] = float(speeds.max())
+    d["settled"] = d["speed_rms"] < LEGACY_REST_SPEED
+    if reference_coverage:
+        d["quality"] = d["coverage"] / reference_coverage if d["success"] else 0.0
+        d["well_unfolded"] = bool(d["success"] and d["quality"] >= 0.9)
+    return d
+
+
+def _legacy_reference(s, cache: Path) -> dict:
+    """The current reference pairs (loaded from this checkout's file, the legacy package has
+    none) run through the legacy trial; cached per scene like ``scene_reference``."""
+    import importlib.util
+
+    h, w = s.params.size
+    path = cache / f"{s.params.seed}_{h}x{w}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    src = Path(__file__).resolve().parents[1] / "python/graspsel/sim/reference.py"
+    spec = importlib.util.spec_from_file_location("_current_reference", src)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    pairs = mod.reference_pairs(s)
+    results = []
+    for pair in pairs:
+        r = _legacy_trial(s, pair)
+        r.pop("grasp_points", None)
+        results.append(r)
+    ok = [i for i, r in enumerate(results) if r["success"]]
+    best = max(ok, key=lambda i: results[i]["coverage"]) if ok else None
+    data = {
+        "legacy": True,
+        "coverage": results[best]["coverage"] if best is not None else None,
+        "best": best,
+        "pairs": pairs,
+        "trials": results,
+    }
+    cache.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data))
+    return data
+
+
+def run_scene(index: int, size: tuple[int, int], cache: Path, legacy: bool = False) -> dict:
     """All trials of one held-out scene."""
     import graspsel
     from graspsel.labels import CLOTH, OUTER_EDGE
-    from graspsel.sim import trial
-    from graspsel.sim.reference import scene_reference
     from graspsel.synth.dataset import scene_seed
     from graspsel.synth.scene import generate_scene
+
+    if legacy:
+
+        def trial(s, gr, reference_coverage=None):
+            return _legacy_trial(s, gr, reference_coverage)
+
+    else:
+        from graspsel.sim import trial as _trial
+
+        def trial(s, gr, reference_coverage=None):
+            return _trial(s, gr, reference_coverage=reference_coverage).to_dict()
 
     seed = scene_seed(EVAL_DATASET_SEED, index)
     t0 = time.process_time()
     s = generate_scene(seed, size=size)
     row = {"index": index, "seed": seed, "scene_seconds": time.process_time() - t0}
-    ref = scene_reference(s, cache)
+    if legacy:
+        ref = _legacy_reference(s, cache)
+    else:
+        from graspsel.sim.reference import scene_reference
+
+        ref = scene_reference(s, cache)
     row["reference_coverage"] = ref["coverage"]
     rng = np.random.default_rng(seed)
     grasps = {}
@@ -96,7 +200,7 @@ def run_scene(index: int, size: tuple[int, int], cache: Path) -> dict:
             trials[name] = {"success": False, "failure": "no grasps"}
             continue
         t1 = time.process_time()
-        r = trial(s, gr, reference_coverage=ref["coverage"]).to_dict()
+        r = trial(s, gr, reference_coverage=ref["coverage"])
         r["seconds"] = time.process_time() - t1
         r["grasps"] = [list(g) for g in gr]
         del r["grasp_points"]
@@ -119,7 +223,7 @@ def run_scene(index: int, size: tuple[int, int], cache: Path) -> dict:
         for u, v, du, dv in grasps["select_paper"]:
             mu, mv = moves[rng.integers(len(moves))]
             moved.append((min(max(u + mu, 0), w - 1), min(max(v + mv, 0), h - 1), du, dv))
-        r = trial(s, moved, reference_coverage=ref["coverage"]).to_dict()
+        r = trial(s, moved, reference_coverage=ref["coverage"])
         del r["grasp_points"]
         row["perturbed_select_paper"] = r
     row["trials"] = trials
@@ -144,8 +248,8 @@ def summarise(rows: list[dict]) -> dict:
     for name in METHODS:
         ts = [r["trials"][name] for r in rows]
         run = [t for t in ts if "coverage" in t]
-        scored = [t for t in run if all(t["held"])]  # the trials whose outcome needs rest
-        both = [t for t in run if t.get("spread_goal") is not None]
+        scored = [t for t in run if all(t["held"]) and "settled" in t]  # outcome needs rest
+        both = [t for t in run if t.get("spread_goal") is not None]  # none in legacy rows
         spread_ok = [
             t["spread"] >= 0.9 * t["spread_goal"]
             for t in both
@@ -157,7 +261,7 @@ def summarise(rows: list[dict]) -> dict:
                 fails[t["failure"]] = fails.get(t["failure"], 0) + 1
         jaws: dict[str, int] = {}
         for t in run:
-            for j in t["jaw"]:
+            for j in t.get("jaw", ()):
                 jaws[j] = jaws.get(j, 0) + 1
         m = {
             "success": _rate([t["success"] for t in ts]),
@@ -223,6 +327,11 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, nargs=2, default=(480, 640))
     ap.add_argument("--out", default="out/sim/eval", help="folder: rows.jsonl, reference/")
     ap.add_argument("--summary-only", action="store_true", help="summarise the rows so far")
+    ap.add_argument(
+        "--legacy",
+        action="store_true",
+        help="the pre-issue-10 trial of the graspsel first on PYTHONPATH (see the docstring)",
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -239,7 +348,7 @@ def main(argv=None) -> int:
         for i in range(args.scenes):
             if i in rows:
                 continue
-            r = run_scene(i, tuple(args.size), out / "reference")
+            r = run_scene(i, tuple(args.size), out / "reference", legacy=args.legacy)
             rows[i] = r
             with open(rows_path, "a") as f:
                 f.write(dumps(r, indent=None) + "\n")

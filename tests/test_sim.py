@@ -13,6 +13,7 @@ from graspsel.sim import reference_pairs, scene_reference, trial
 from graspsel.sim.trial import (
     GRIP_FORCE,
     PAD_AREA,
+    REST_SPEED,
     body_area,
     front_coverage,
     grasp_pose,
@@ -71,7 +72,7 @@ def test_select_grasps_hold_the_collar_and_unfold(scene, select_result):
     assert r.spread_goal > 0 and r.spread >= 0.9 * r.spread_goal
     # Scored at rest or the time limit, with the speed reported either way.
     assert np.isfinite(r.speed_rms) and r.speed_max >= r.speed_rms
-    assert r.settled == (r.speed_rms < 0.02)
+    assert r.settled == (r.speed_rms < REST_SPEED)
     # Caught cloth is on the collar or the panel right under it, not the garment's far side.
     assert 0 < r.coverage <= 1.05
 

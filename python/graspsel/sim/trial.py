@@ -50,21 +50,40 @@ TAUT_RATIO = 0.97
 # be dragged out of the clip's jaws before the clip lets it go (its jaw depth).
 CLIP_LIP = 0.015
 CLIP_PULL = 0.02
-# At rest: the root-mean-square vertex speed under which the garment is scored (m/s), and the
-# most steps spent waiting for it (each 1/60 s).
-REST_SPEED = 0.02
-MAX_SETTLE_STEPS = 120
-# Damping per step while the arms hold still at the end: the rest state is scored, not the
-# swing, and damping only shortens the way there (the rest state of a conservative system does
-# not depend on it).
-SETTLE_DAMPING = 0.1
-# Cloth-cloth contact friction in the trial (cloth.step's contact_friction): without it the
-# self-collision pushes between pressed layers keep the garment jittering at ~0.15 m/s RMS
-# forever; 0.3 of the velocity lost per substep in contact brings that to ~0.05 m/s.
-CONTACT_FRICTION = 0.1
-# Speeds are measured as displacement over a window of this many steps, so that the solver's
-# back-and-forth jitter of touching vertices does not count as motion of the garment.
+# Speeds are measured as displacement over a window of this many steps (1/6 s: five frames of
+# a 30 Hz camera), so that the solver's back-and-forth jitter of touching vertices does not
+# count as motion of the garment.
 SPEED_WINDOW = 10
+# At rest: the garment's root-mean-square displacement over SPEED_WINDOW is below what the
+# scene camera can resolve there: one pixel at the ~0.8 m viewing distance (f = 0.72-0.80 x
+# 480 px at 480x640: 2.1-2.3 mm), above the Kinect's axial noise there (sigma ~1.3 mm). 2 mm
+# in 1/6 s is 1.2 cm/s (kinetic energy 7e-5 J/kg). Session 2 used 2 cm/s (3.3 mm, taken from
+# nothing measured).
+REST_DISPLACEMENT = 0.002
+REST_SPEED = REST_DISPLACEMENT / (SPEED_WINDOW / 60.0)
+# The most steps spent waiting for rest (each 1/60 s): the robot holds still at most 3 s
+# before it scores what it sees.
+MAX_SETTLE_STEPS = 180
+# Damping per step while the arms hold still at the end (air drag on a hanging garment): the
+# rest state is scored, not the swing.
+SETTLE_DAMPING = 0.1
+# Contact between cloth layers in the trial (cloth.step's options). Coulomb friction, static and
+# kinetic, of woven cotton on cotton (measured fabric-on-fabric coefficients lie around
+# 0.3-0.6): layers resting on each other stick instead of creeping. The contact pushes are
+# averaged per vertex (a vertex stands for itself and up to ~6 triangle centroids; summing
+# their pushes overshot by that factor), and the overlap a substep starts with is removed
+# without turning into velocity (pre-stabilisation). Session 2 had none of these, and a
+# velocity damping of touching vertices instead (CONTACT_FRICTION 0.1 per substep, now 0): its
+# garments crept at 2-5 cm/s for seconds after the arms stopped, driven by the contact pushes
+# (with self-collision off, the same garments came to rest within about 1 s).
+CONTACT_FRICTION = 0.0
+CLOTH_FRICTION: tuple[float, float] | None = (0.5, 0.4)
+CONTACT_AVERAGE = True
+PRESTABILIZE = True
+# The arms move along minimum-jerk profiles (zero velocity and acceleration at both ends of
+# each motion), as a robot's trajectory generator does; session 2 started and stopped them at
+# full speed, which set the hanging garment swinging.
+SMOOTH_MOTION = True
 # Held vertices per gripper that anchor long-range tethers (cloth.Tethers).
 TETHER_ANCHORS = 4
 # Tuple grasps whose pixel has no valid 4-neighbour depth take the nearest valid depth pixel
@@ -103,6 +122,8 @@ class TrialResult:
             False, with NaN speeds, when a grasp was lost (nothing is waited for then).
         speed_rms: root-mean-square vertex speed when scored (over SPEED_WINDOW steps), m/s.
         speed_max: largest vertex speed when scored, m/s.
+        settle_seconds: simulated time the arms held still before scoring (0 when a grasp
+            was lost), seconds.
         jaw: per gripper, what the jaws did ("edge", "fold", "edge+fold", "pushed away",
             "nothing between the jaws", "no depth").
         layers: per gripper, layers taken.
@@ -128,6 +149,7 @@ class TrialResult:
     settled: bool = False
     speed_rms: float = float("nan")
     speed_max: float = float("nan")
+    settle_seconds: float = 0.0
     jaw: tuple[str, str] = ("", "")
     layers: tuple[int, int] = (0, 0)
     slipped: tuple[str, str] = ("", "")
@@ -159,6 +181,7 @@ class TrialResult:
             "settled": bool(self.settled),
             "speed_rms": num(self.speed_rms),
             "speed_max": num(self.speed_max),
+            "settle_seconds": float(self.settle_seconds),
             "grasp_points": np.asarray(self.grasp_points, dtype=float).tolist(),
             "failure": self.failure,
         }
@@ -615,7 +638,10 @@ def trial(
         nonlocal x, v
         begin = current.copy()
         for k in range(steps):
-            target = begin + (offsets - begin) * ((k + 1) / steps)
+            tau = (k + 1) / steps
+            if SMOOTH_MOTION:
+                tau = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+            target = begin + (offsets - begin) * tau
             x, v = cloth.step(
                 model,
                 x,
@@ -627,6 +653,9 @@ def trial(
                 tethers=tethers,
                 damping=damping,
                 contact_friction=CONTACT_FRICTION,
+                friction=CLOTH_FRICTION,
+                contact_average=CONTACT_AVERAGE,
+                prestabilize=PRESTABILIZE,
             )
             current[:] = target
 
@@ -697,7 +726,8 @@ def trial(
     # Hold still until the garment is at rest (or the time limit). A trial that has lost a
     # grasp has failed whatever the garment does next: it is not waited for.
     settled = False
-    used = 0 if all(holding) else final_steps
+    both_held_at_hold = all(holding)
+    used = 0 if both_held_at_hold else final_steps
     speeds = np.full(model.n, np.nan)
     history = []
     dt = 1.0 / 60.0
@@ -767,6 +797,7 @@ def trial(
         settled=settled,
         speed_rms=speed_rms,
         speed_max=speed_max,
+        settle_seconds=(used - (0 if both_held_at_hold else final_steps)) / 60.0,
         jaw=(bites[0].kind, bites[1].kind),
         layers=(bites[0].layers, bites[1].layers),
         slipped=(slipped[0], slipped[1]),

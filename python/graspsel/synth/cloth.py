@@ -57,6 +57,8 @@ class ClothModel:
     edges: np.ndarray
     edge_rest: np.ndarray
     n_constraints: int = field(default=0)
+    # Sparse operators built on first use by the averaged contact path (see _contact_operators).
+    _operators: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def n(self) -> int:
@@ -173,7 +175,12 @@ def collision_points(x: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     Centroids close the holes between vertices, so that one layer cannot slip through another
     between its particles.
     """
-    return np.concatenate([x, x[triangles].mean(axis=1)])
+    # (a + b + c) / 3 in this order is what ``x[triangles].mean(axis=1)`` computes, without the
+    # (M, 3, 3) temporary.
+    centroid = x[triangles[:, 0]] + x[triangles[:, 1]]
+    centroid += x[triangles[:, 2]]
+    centroid /= 3.0
+    return np.concatenate([x, centroid])
 
 
 def close_pairs(q: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
@@ -291,14 +298,21 @@ def build_model(
 
 
 def _project_distance(p: np.ndarray, colours: Sequence) -> None:
-    """One Gauss-Seidel sweep; colours hold (i, j, rest, stiffness, w_i, w_j, 1/(w_i + w_j))."""
-    for i, j, rest, k, wi, wj, inv_ws in colours:
-        d = p[j] - p[i]
+    """One Gauss-Seidel sweep; colours hold (ij, m, rest, stiffness, w, 1/(w_i + w_j)): ij the
+    m first and m second vertices of the colour's constraints, w their inverse masses as a
+    column (negated for the second ones).
+
+    One gather and one scatter per colour (its vertices are distinct); the arithmetic is that
+    of ``p[i] += corr * w_i; p[j] -= corr * w_j``, bit for bit.
+    """
+    for ij, m, rest, k, wcat, inv_ws in colours:
+        q = np.take(p, ij, axis=0)
+        d = q[m:] - q[:m]
         length = np.sqrt(np.einsum("ij,ij->i", d, d))
         s = k * (length - rest) * inv_ws / np.maximum(length, 1e-9)
-        corr = d * s[:, None]
-        p[i] += corr * wi
-        p[j] -= corr * wj
+        d *= s[:, None]
+        q += np.concatenate([d, d]) * wcat
+        p[ij] = q
 
 
 @dataclass(frozen=True)
@@ -320,6 +334,10 @@ class Tethers:
     anchor: np.ndarray
     vertex: np.ndarray
     length: np.ndarray
+    # The same tethers as an (anchors x vertices) table (inf where there is none), which the
+    # solver projects without scatter: see :func:`make_tethers`.
+    anchors: np.ndarray | None = None
+    table: np.ndarray | None = None
 
 
 def make_tethers(model: ClothModel, anchors: np.ndarray, slack: float = 1.02) -> Tethers:
@@ -343,10 +361,16 @@ def make_tethers(model: ClothModel, anchors: np.ndarray, slack: float = 1.02) ->
     v = np.tile(np.arange(n), len(anchors))
     g = geo.ravel()
     ok = np.isfinite(g) & (g > 0)
-    return Tethers(anchor=a[ok], vertex=v[ok], length=g[ok] * slack)
+    table = np.where(np.isfinite(geo) & (geo > 0), geo * slack, np.inf).reshape(len(anchors), n)
+    return Tethers(
+        anchor=a[ok], vertex=v[ok], length=g[ok] * slack, anchors=anchors, table=table
+    )
 
 
 def _project_tethers(p: np.ndarray, w: np.ndarray, t: Tethers) -> None:
+    if t.table is not None:
+        _project_tether_table(p, w, t.anchors, t.table)
+        return
     d = p[t.vertex] - p[t.anchor]
     dist = np.sqrt(np.einsum("ij,ij->i", d, d))
     over = dist > t.length
@@ -362,6 +386,25 @@ def _project_tethers(p: np.ndarray, w: np.ndarray, t: Tethers) -> None:
     for a in range(3):
         mean = np.bincount(vert, target[:, a], n)[moved] / cnt[moved]
         p[moved, a] = np.where(w[moved] > 0, mean, p[moved, a])
+
+
+def _project_tether_table(
+    p: np.ndarray, w: np.ndarray, anchors: np.ndarray, table: np.ndarray
+) -> None:
+    """The tether projection on the (anchors x vertices) table: the same arithmetic as the
+    scattered form, in the same order (a vertex's targets summed anchor by anchor)."""
+    d = p[None, :, :] - p[anchors][:, None, :]
+    dist = np.sqrt(np.einsum("anj,anj->an", d, d))
+    over = dist > table
+    if not over.any():
+        return
+    with np.errstate(divide="ignore", invalid="ignore"):
+        target = p[anchors][:, None, :] + d * (table / dist)[:, :, None]
+    cnt = over.sum(axis=0)
+    moved = cnt > 0
+    total = np.where(over[:, :, None], target, 0.0).sum(axis=0)
+    mean = total[moved] / cnt[moved][:, None]
+    p[moved] = np.where((w[moved] > 0)[:, None], mean, p[moved])
 
 
 def _project_jacobi(p: np.ndarray, w: np.ndarray, cons: tuple, n: int) -> None:
@@ -394,14 +437,104 @@ def _contacts(model: ClothModel, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return i[keep], j[keep]
 
 
+def _contact_operators(model: ClothModel) -> tuple:
+    """Sparse (collision points x vertices) and (vertices x collision points) operators: the
+    first gives the collision points of positions, the second gathers the corrections of the
+    collision points a vertex stands for (its own and its triangles' centroids)."""
+    if model._operators is None:
+        from graspsel._optional import require
+
+        sparse = require("scipy.sparse")
+        n, m = model.n, len(model.triangles)
+        rows = np.concatenate([np.arange(n), np.repeat(np.arange(m) + n, 3)])
+        cols = np.concatenate([np.arange(n), model.triangles.ravel()])
+        vals = np.concatenate([np.ones(n), np.full(3 * m, 1.0 / 3.0)])
+        points = sparse.csr_matrix((vals, (rows, cols)), shape=(n + m, n))
+        gather = sparse.csr_matrix((np.ones(len(rows)), (cols, rows)), shape=(n, n + m))
+        model._operators = (points, gather)
+    return model._operators
+
+
+def _self_collide_averaged(
+    model: ClothModel,
+    p: np.ndarray,
+    w: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    x_prev: np.ndarray | None,
+    friction: tuple[float, float] | None,
+) -> np.ndarray | None:
+    """:func:`_self_collide` with ``average=True``, through sparse operators (one product
+    instead of a scatter per coordinate and part)."""
+    points, gather = _contact_operators(model)
+    q = points @ p
+    d = q[j] - q[i]
+    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+    hit = dist < model.thickness
+    if not hit.any():
+        return None
+    i, j, d, dist = i[hit], j[hit], d[hit], dist[hit]
+    normal = d / np.maximum(dist, 1e-9)[:, None]
+    depth = model.thickness - dist
+    push = (0.5 * depth)[:, None] * normal
+    if friction is not None and x_prev is not None:
+        q0 = points @ x_prev
+        rel = (q[j] - q0[j]) - (q[i] - q0[i])
+        tang = rel - np.einsum("ij,ij->i", rel, normal)[:, None] * normal
+        slide = np.sqrt(np.einsum("ij,ij->i", tang, tang))
+        mu_s, mu_k = friction
+        keep = np.where(
+            slide <= mu_s * depth, 1.0, np.minimum(mu_k * depth / np.maximum(slide, 1e-12), 1.0)
+        )
+        push = push - (0.5 * keep)[:, None] * tang
+    n_q = len(q)
+    ends = np.concatenate([j, i])
+    cnt = np.bincount(ends, minlength=n_q)
+    corr = np.empty((n_q, 3))
+    for k in range(3):
+        corr[:, k] = np.bincount(ends, np.concatenate([push[:, k], -push[:, k]]), n_q)
+    corr /= np.maximum(cnt, 1)[:, None]
+    times = gather @ (cnt > 0).astype(float)
+    dv = (gather @ corr) / np.maximum(times, 1.0)[:, None]
+    free = w > 0
+    p += dv * free[:, None]
+    return (times > 0) & free
+
+
 def _self_collide(
-    model: ClothModel, p: np.ndarray, w: np.ndarray, i: np.ndarray, j: np.ndarray
+    model: ClothModel,
+    p: np.ndarray,
+    w: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    *,
+    x_prev: np.ndarray | None = None,
+    friction: tuple[float, float] | None = None,
+    average: bool = False,
 ) -> np.ndarray | None:
     """Push apart the contact pairs (i, j) that are closer than the cloth thickness.
+
+    Args:
+        model: the cloth.
+        p: (N, 3) predicted positions, changed in place.
+        w: (N,) inverse masses (0 = pinned).
+        i: first collision point of each candidate pair.
+        j: second collision point of each candidate pair.
+        x_prev: positions at the start of the substep (needed for friction).
+        friction: (static, kinetic) Coulomb coefficients between touching layers, applied the
+            position-based way (Macklin et al. 2014): a contact's relative sliding over the
+            substep is undone when it is within the static cone (static x penetration),
+            otherwise reduced by kinetic x penetration; None = frictionless.
+        average: divide each vertex's correction by the number of collision points that moved
+            it (its own and its triangles' centroids). Without it a vertex between two pressed
+            layers gets its own push plus one per adjacent triangle, several times the
+            penetration, and the contacts overshoot and jitter.
 
     Returns:
         a mask of the vertices that were moved, None when none was.
     """
+    if average:
+        return _self_collide_averaged(model, p, w, i, j, x_prev, friction)
     n = model.n
     tri = model.triangles
     q = collision_points(p, tri)
@@ -412,7 +545,19 @@ def _self_collide(
         return None
     i, j, d, dist = i[hit], j[hit], d[hit], dist[hit]
     normal = d / np.maximum(dist, 1e-9)[:, None]
-    push = (0.5 * (model.thickness - dist))[:, None] * normal
+    depth = model.thickness - dist
+    push = (0.5 * depth)[:, None] * normal
+    if friction is not None and x_prev is not None:
+        q0 = collision_points(x_prev, tri)
+        rel = (q[j] - q0[j]) - (q[i] - q0[i])
+        tang = rel - np.einsum("ij,ij->i", rel, normal)[:, None] * normal
+        slide = np.sqrt(np.einsum("ij,ij->i", tang, tang))
+        mu_s, mu_k = friction
+        keep = np.where(
+            slide <= mu_s * depth, 1.0, np.minimum(mu_k * depth / np.maximum(slide, 1e-12), 1.0)
+        )
+        # Each side takes back half of the sliding the friction stops.
+        push = push - (0.5 * keep)[:, None] * tang
     # Each collision point spreads its correction over the vertices it stands for.
     n_q = len(q)
     corr = np.empty((n_q, 3))
@@ -458,6 +603,9 @@ def step(
     damping: float = 0.02,
     self_collision: bool = True,
     contact_friction: float = 0.0,
+    friction: tuple[float, float] | None = None,
+    contact_average: bool = False,
+    prestabilize: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Advance the cloth one time step.
 
@@ -482,7 +630,16 @@ def step(
         damping: fraction of velocity lost per step (air drag and internal friction).
         self_collision: whether to resolve cloth-cloth contact.
         contact_friction: share of its velocity a vertex in cloth-cloth contact loses per
-            substep (friction between touching layers; 0 = frictionless contact).
+            substep (a velocity damping of touching layers; 0 = none).
+        friction: (static, kinetic) Coulomb friction between touching layers (see
+            :func:`_self_collide`); None = frictionless contact, what the scenes use.
+        contact_average: average each vertex's contact corrections (see
+            :func:`_self_collide`); False is what the scenes use.
+        prestabilize: push apart the layers that already overlap at the start of each substep
+            in the start positions too (Macklin et al. 2014, "pre-stabilization"), so that
+            removing an old overlap moves the cloth without giving it velocity; otherwise
+            each substep's push of layers pressed together turns into outward velocity, and
+            the cloth never comes to rest. False is what the scenes use.
 
     Returns:
         the new positions and velocities.
@@ -501,13 +658,17 @@ def step(
         wi, wj = w[i], w[j]
         ws = wi + wj
         inv_ws = np.where(ws > 0, 1.0 / np.where(ws > 0, ws, 1.0), 0.0)
-        colours.append((i, j, rest, k, wi[:, None], wj[:, None], inv_ws))
+        wcat = np.concatenate([wi, -wj])[:, None]
+        colours.append((np.concatenate([i, j]), len(i), rest, k, wcat, inv_ws))
     h = dt / substeps
     keep = (1.0 - damping) ** (1.0 / substeps)
     ci = cj = None
     if self_collision:
         ci, cj = _contacts(model, x + v * dt)
     for sub in range(substeps):
+        if prestabilize and ci is not None and len(ci):
+            x = x.copy()
+            _self_collide(model, x, w, ci, cj, average=contact_average)
         v = v * keep + GRAVITY * h * free
         p = x + v * h
         if has_pins:
@@ -520,7 +681,9 @@ def step(
             _project_tethers(p, w, tethers)
         touched = None
         if ci is not None and len(ci):
-            touched = _self_collide(model, p, w, ci, cj)
+            touched = _self_collide(
+                model, p, w, ci, cj, x_prev=x, friction=friction, average=contact_average
+            )
         for cap in capsules:
             push_out_of_capsule(p, w, cap, margin)
         for f in projectors:
