@@ -423,12 +423,18 @@ def test_models_shipping_checkpoint_is_float16_and_predicts_like_the_original(tm
     source = tmp_path / "last.pt"
     save_checkpoint(source, model_name=model.registry_name, model_kwargs=model.registry_kwargs,
                     state_dict=model.state_dict(), normalization=default_normalization(),
-                    epoch=5, optimizer={"state": {}, "param_groups": []}, config={"lr": 0.1})
+                    epoch=5, optimizer={"state": {}, "param_groups": []},
+                    config={"lr": 0.1, "data": {"format": "folder"}})
     target = models.write_shipping_checkpoint(source, tmp_path / "ship.pt",
-                                              extra_config={"data": "synthetic"})
+                                              extra_config={"provenance": "synthetic"})
     data = load_checkpoint(target)
     assert data["optimizer"] is None and data["epoch"] == 5
-    assert data["config"] == {"lr": 0.1, "data": "synthetic", "storage_dtype": "float16"}
+    assert data["config"] == {"lr": 0.1, "data": {"format": "folder"},
+                              "provenance": "synthetic", "storage_dtype": "float16"}
+    # A note must not replace a recipe section that eval and --init read back.
+    with pytest.raises(ValueError, match="'data' is a section"):
+        models.write_shipping_checkpoint(source, tmp_path / "bad.pt",
+                                         extra_config={"data": "synthetic"})
     dtypes = {v.dtype for v in data["state_dict"].values()}
     assert dtypes == {torch.float16, torch.int64}  # num_batches_tracked stays an integer
     assert os.path.getsize(target) < 0.6 * os.path.getsize(source)

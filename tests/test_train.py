@@ -141,6 +141,16 @@ def test_eval_grasps_match_select_on_segmenter_predictions(data, trained, capsys
     assert "predicted masks" in capsys.readouterr().out
 
 
+def test_eval_reads_a_shipping_checkpoint(data, trained, tmp_path, capsys):
+    from graspsel.models import write_shipping_checkpoint
+
+    ship = write_shipping_checkpoint(trained / "last.pt", tmp_path / "ship.pt",
+                                     extra_config={"provenance": "tiny test run"})
+    capsys.readouterr()
+    assert cli(["eval", "--checkpoint", str(ship), "--data", str(data), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["pixel_accuracy"] > 0
+
+
 # ---------------------------------------------------------------------------- config
 
 

@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from graspsel.io import dumps, write_json
     from graspsel.models import create
     from graspsel.segmenter import NormalizedModel
-    from graspsel.train.config import defaults, merge
+    from graspsel.train.config import defaults, merge, recipe_sections
     from graspsel.train.loop import TensorModel, build_dataset, class_names_of, evaluate
 
     if not Path(args.data).is_dir():
@@ -47,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
     ckpt = load_checkpoint(args.checkpoint)
     config = defaults()
     if ckpt.get("config"):
-        config = merge(config, ckpt["config"], f"the config in {args.checkpoint}")
+        config = merge(config, recipe_sections(ckpt["config"]),
+                       f"the config in {args.checkpoint}")
     model = create(ckpt["model"]["name"], **ckpt["model"]["kwargs"])
     try:
         model.load_state_dict(ckpt["state_dict"])

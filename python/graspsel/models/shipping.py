@@ -64,7 +64,13 @@ def write_shipping_checkpoint(
     """
     data = load_checkpoint(source)
     config: Dict[str, Any] = dict(data.get("config") or {})
-    config.update(dict(extra_config or {}))
+    for key, value in dict(extra_config or {}).items():
+        # A recipe section replaced by a note (e.g. "data": "synthetic only") would make the
+        # file unreadable to `graspsel eval`/`--init`, which read those sections back.
+        if isinstance(config.get(key), Mapping) and not isinstance(value, Mapping):
+            raise ValueError(f"extra_config: {key!r} is a section of the training config; "
+                             f"give the note another key (e.g. 'provenance')")
+        config[key] = value
     config["storage_dtype"] = dtype
     return save_checkpoint(
         target,

@@ -164,6 +164,12 @@ def check_value(where: str, key: Key, value: Any) -> Any:
     return value
 
 
+def recipe_sections(config: Mapping[str, Any]) -> dict[str, Any]:
+    """The recipe sections of a checkpoint's config, without the notes written beside them
+    (``write_shipping_checkpoint`` adds ``storage_dtype`` and provenance entries)."""
+    return {k: v for k, v in config.items() if k in SCHEMA}
+
+
 def merge(base: dict[str, Any], update: Mapping[str, Any], source: str) -> dict[str, Any]:
     """``base`` with the sections of ``update`` checked against the schema and laid over it.
 
