@@ -53,7 +53,7 @@ EXTRA_SEED = 3
 EXTRA_COUNT = 200
 # Where the trial evaluation (benchmarks/trial_eval.py) caches each scene's best-pair
 # reference; the experiments read it (and add to it) rather than run the reference pairs again.
-REFERENCE_CACHE = ROOT / "out" / "sim" / "eval" / "reference"
+REFERENCE_CACHE = ROOT / "out" / "sim" / "eval100" / "reference"
 RECIPE = "training/configs/experiments-bifcnet.yaml"
 THRESHOLDS = (0.8, 0.9, 0.95)
 # Sources whose change changes a trial's outcome: the scene generator and the trial.
@@ -149,9 +149,13 @@ ROWS = [
     Row("L-labels", "reference", "selection rule on the exact labels (no model)", "labels",
         None),
 ]
-# Rows that switch on once graspsel.select has their option; filled from the status board's
-# signature (see add_option_rows).
-OPTION_ROWS: list[Row] = []
+# Rows that switch on once graspsel.select has their option (the geometry core adds them this
+# session; the keyword names follow its announced signature).
+OPTION_ROWS: list[Row] = [
+    Row("B-topk-second", "beyond", "shipped BiFCNet + selection, second-ranked grasp per side "
+        "(top_k=2: the robot's IK rejected the first)", "pipeline", "shipped",
+        select={"top_k": 2}, needs=("top_k",), pick=1),
+]
 
 
 def rows_by_name() -> dict[str, Row]:
@@ -183,14 +187,25 @@ def _sha(paths: Iterable[Path], n: int = 12) -> str:
 
 
 def scene_key() -> str:
-    """A hash of the scene generator's sources: cached scenes are valid while it holds."""
-    pkg = ROOT / "python" / "graspsel"
-    return _sha(pkg / s for s in SCENE_SOURCES)
+    """The scene generator's version: cached scenes are valid while it holds (the generator
+    promises bit-identical scenes for one version)."""
+    from graspsel.synth.scene import GENERATOR_VERSION
+
+    return f"gen{GENERATOR_VERSION}"
 
 
 def trial_key() -> str:
-    """A hash of the generator's and the trial's sources: trials scored under another physics
-    are stale (the sim helper changes the trial; such rows must be rerun)."""
+    """The physics a trial was scored under: the generator's version and the trial's
+    reference version, which the simulator bumps whenever the trial or its reference pairs
+    change. Lines scored under another key are stale (such rows must be rerun)."""
+    from graspsel.sim.reference import REFERENCE_VERSION
+
+    return f"{scene_key()}-ref{REFERENCE_VERSION}"
+
+
+def source_hash() -> str:
+    """A hash of the generator's and the trial's source files, kept in every line so that a
+    change made without a version bump can still be found afterwards."""
     pkg = ROOT / "python" / "graspsel"
     return _sha(pkg / s for s in (*SCENE_SOURCES, *TRIAL_SOURCES))
 
@@ -466,7 +481,7 @@ def run_trials(rows: Sequence[Row], index: int, *, size: Sequence[int], out: Pat
     t0 = time.perf_counter()
     scene = load_scene(index, size, out / "scenes", drape_steps)
     ref = scene_reference(scene, reference_cache, **kw)
-    common = {"index": index, "seed": int(scene.params.seed),
+    common = {"index": index, "seed": int(scene.params.seed), "sources": source_hash(),
               "reference_coverage": ref["coverage"], "scene_seconds": time.perf_counter() - t0}
     lines = {}
     for row in rows:
@@ -599,6 +614,8 @@ def summarise_row(lines: Mapping[int, dict], trials: int) -> dict[str, Any]:
         "failures": fails,
         "segment_seconds_median": float(np.median(seg)) if seg else None,
         "select_seconds_median": float(np.median(sel)) if sel else None,
+        # Lines scored by other sources of the same versions (see source_hash).
+        "lines_from_other_sources": sum(ln.get("sources") != source_hash() for ln in got),
     }
 
 
