@@ -16,7 +16,7 @@ from graspsel.labels import INNER_EDGE, OUTER_EDGE
 # method, and spans the collar from near its centre line to its side).
 REFERENCE_QUANTILES = (1 / 3, 2 / 3)
 # Bumped whenever the reference pairs or the trial they are scored with change.
-REFERENCE_VERSION = 2
+REFERENCE_VERSION = 3
 
 
 def _outward(label: np.ndarray, r: int, c: int, inner: np.ndarray) -> tuple[float, float]:

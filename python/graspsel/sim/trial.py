@@ -84,6 +84,13 @@ PRESTABILIZE = True
 # each motion), as a robot's trajectory generator does; session 2 started and stopped them at
 # full speed, which set the hanging garment swinging.
 SMOOTH_MOTION = True
+# Steps (1/60 s) for the lift and for the draw-back: 0.67 s each, so that the 25 cm draw-back
+# runs at 0.375 m/s on average and 0.7 m/s at its peak, inside a Baxter arm's ~1 m/s. Session
+# 2 took 25 steps (0.6 m/s mean, at full speed from start to stop); the garment then swung at
+# 0.5 m/s when the arms stopped.
+MOVE_STEPS = 40
+# Mean speed of each arm during the spread (m/s): 1 cm per step, as in session 2.
+SPREAD_SPEED = 0.6
 # Held vertices per gripper that anchor long-range tethers (cloth.Tethers).
 TETHER_ANCHORS = 4
 # Tuple grasps whose pixel has no valid 4-neighbour depth take the nearest valid depth pixel
@@ -515,7 +522,7 @@ def trial(
     pull: float = 0.25,
     max_spread: float = 0.7,
     settle_steps: int = 5,
-    move_steps: int = 25,
+    move_steps: int = MOVE_STEPS,
     final_steps: int = MAX_SETTLE_STEPS,
     rest_speed: float = REST_SPEED,
     depth_fallback: int = DEPTH_FALLBACK_RADIUS,
@@ -716,7 +723,7 @@ def trial(
         goal_y = min(goal_y, max_spread)
         goal = float(np.hypot(max(goal_y, sep), other))
         extra_half = max(goal_y - sep, 0.0) / 2
-        n_spread = max(1, int(np.ceil(extra_half / 0.01)))
+        n_spread = max(1, int(np.ceil(extra_half / (SPREAD_SPEED / 60.0))))
         spread_to = current.copy()
         spread_to[0, 1] -= side * extra_half
         spread_to[1, 1] += side * extra_half
