@@ -303,7 +303,8 @@ def model_path(row: Row, out: Path, shipped: Path | None) -> Path | None:
 
 
 # The regression baseline's recipe (docs/experiments.md says why these sizes).
-REGRESSION = {"epochs": 20, "batch_size": 8, "lr": 1e-3, "input_size": (120, 160), "seed": 0}
+REGRESSION = {"epochs": 30, "batch_size": 8, "lr": 1e-3, "input_size": (120, 160),
+              "shift": 0.15, "seed": 0}
 
 
 def train_regression(out: Path, base: Path = BASE_DATA, log: Any = print) -> Path:
@@ -705,42 +706,54 @@ def markdown_table(summary: Mapping[str, Any]) -> str:
 
 
 def plot(summary: Mapping[str, Any], path: Path) -> Path | None:
-    """Success and well-unfolded (0.9) per run row with 95 % intervals, the paper's success
-    as a marker; rows not run are left out."""
-    try:
-        import matplotlib
+    """Success and well-unfolded (0.9) per row that ran, with 95 % intervals, and the paper's
+    success as a cross (OpenCV only, as graspsel's training plots); None when no row ran."""
+    import cv2
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return None
+    from graspsel.io import atomic_write
+
     rows = [(n, s) for n, s in summary["rows"].items() if s["n"]]
     if not rows:
         return None
-    fig, ax = plt.subplots(figsize=(8, 0.5 * len(rows) + 1.5))
-    y = np.arange(len(rows))[::-1]
-    for dy, key, colour, label in ((0.15, "success", "tab:blue", "success (ours)"),
-                                   (-0.15, "well", "tab:green", "well unfolded, 0.9")):
-        rates = [s["success"] if key == "success" else s["well_unfolded"]["0.9"]
-                 for _, s in rows]
-        x = np.array([100 * r["rate"] for r in rates])
-        err = np.array([[100 * (r["rate"] - r["ci95"][0]), 100 * (r["ci95"][1] - r["rate"])]
-                        for r in rates]).T
-        ax.errorbar(x, y + dy, xerr=err, fmt="o", color=colour, capsize=3, label=label)
-    paper = [(yy, s["paper"][2]) for yy, (_, s) in zip(y, rows) if s["paper"]]
-    if paper:
-        ax.scatter([p for _, p in paper], [yy + 0.15 for yy, _ in paper], marker="x",
-                   color="black", zorder=3, label="paper's success (robot)")
-    ax.set_yticks(y)
-    ax.set_yticklabels([f"{s['table']}: {n} (n={s['n']})" for n, s in rows], fontsize=8)
-    ax.set_xlim(0, 100)
-    ax.set_xlabel("% of trials (95 % Wilson interval)")
-    ax.legend(fontsize=8, loc="lower left")
-    ax.grid(axis="x", alpha=0.3)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    left, right, top, row_h = 330, 30, 50, 34
+    width, height = 1000, top + row_h * len(rows) + 60
+    img = np.full((height, width, 3), 255, np.uint8)
+    x0, x1 = left, width - right
+
+    def x(pct: float) -> int:
+        return round(x0 + (x1 - x0) * pct / 100)
+
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    for pct in range(0, 101, 10):
+        cv2.line(img, (x(pct), top - 10), (x(pct), height - 45), (225, 225, 225), 1)
+        cv2.putText(img, f"{pct}", (x(pct) - 10, height - 28), font, 0.45, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+    cv2.putText(img, "% of trials (95 % Wilson interval)", (x0 + 180, height - 8), font, 0.5,
+                (0, 0, 0), 1, cv2.LINE_AA)
+    legend = (("success", (200, 90, 20)), ("well unfolded (0.9)", (40, 150, 40)),
+              ("paper's success (robot)", (0, 0, 0)))
+    for k, (text, colour) in enumerate(legend):
+        cx = x0 + 20 + 220 * k
+        cv2.circle(img, (cx, 20), 5, colour, -1, cv2.LINE_AA)
+        cv2.putText(img, text, (cx + 12, 25), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    for i, (name, s) in enumerate(rows):
+        y = top + row_h * i + row_h // 2
+        cv2.putText(img, f"{s['table']}: {name} (n={s['n']})", (10, y + 5), font, 0.5,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+        for dy, rate, colour in ((-6, s["success"], (200, 90, 20)),
+                                 (6, s["well_unfolded"]["0.9"], (40, 150, 40))):
+            lo, hi = rate["ci95"]
+            cv2.line(img, (x(100 * lo), y + dy), (x(100 * hi), y + dy), colour, 2, cv2.LINE_AA)
+            cv2.circle(img, (x(100 * rate["rate"]), y + dy), 5, colour, -1, cv2.LINE_AA)
+        if s["paper"]:
+            px = x(s["paper"][2])
+            cv2.line(img, (px - 5, y - 11), (px + 5, y - 1), (0, 0, 0), 2, cv2.LINE_AA)
+            cv2.line(img, (px - 5, y - 1), (px + 5, y - 11), (0, 0, 0), 2, cv2.LINE_AA)
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    with atomic_write(path) as f:
+        f.write(buf.tobytes())
     return path
 
 

@@ -303,3 +303,35 @@ def test_write_docs_replaces_only_the_marked_table(tmp_path):
     doc.write_text("no markers")
     with pytest.raises(ValueError, match="markers"):
         ex.write_docs(summary, doc, tmp_path / "x.png", "cmd")
+
+
+def test_plot_draws_the_rows_that_ran(tmp_path):
+    import cv2
+
+    ex = _runner()
+    ran = {"n": 10, "table": "V", "paper": (None, None, 61.0),
+           "success": {"rate": 0.5, "k": 5, "n": 10, "ci95": ex.wilson(5, 10)},
+           "well_unfolded": {"0.9": {"rate": 0.2, "k": 2, "n": 10, "ci95": ex.wilson(2, 10)}}}
+    summary = {"rows": {"V-x": ran, "V-y": {**ran, "n": 0}}}
+    path = ex.plot(summary, tmp_path / "p.png")
+    img = cv2.imread(str(path))
+    assert img is not None and img.shape[1] == 1000 and (img < 255).any()
+    assert ex.plot({"rows": {"V-y": {**ran, "n": 0}}}, tmp_path / "q.png") is None
+
+
+def test_shift_moves_the_frame_and_its_grasps_together():
+    rgb = torch.zeros(3, 10, 20)
+    depth = torch.zeros(1, 10, 20)
+    rgb[:, 4, 5] = 1.0
+    depth[:, 4, 5] = 0.9
+    target = torch.tensor([[5 / 20, 4 / 10, -1.0, 0.0], [0.5, 0.5, 1.0, 0.0]])
+    r, d, t = gr._shift(rgb, depth, target, 3, -2)
+    assert r[0, 2, 8] == 1.0 and d[0, 2, 8] == pytest.approx(0.9)
+    assert r.sum() == 3.0 and (d > 0).sum() == 1  # uncovered pixels: black, no depth
+    assert torch.allclose(t[0, :2], torch.tensor([8 / 20, 2 / 10]))
+    assert torch.equal(t[:, 2:], target[:, 2:])
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        dx, dy = gr._random_shift(rng, target.numpy(), 10, 20, 0.3)
+        moved = target[:, :2].numpy() + np.array([dx / 20, dy / 10])
+        assert (moved >= 0.02 - 1e-9).all() and (moved <= 0.98 + 1e-9).all()

@@ -66,6 +66,35 @@ def _flip(rgb, depth, target):
     return torch.flip(rgb, dims=[3]), torch.flip(depth, dims=[3]), t
 
 
+def _shift(rgb, depth, target, dx: int, dy: int):
+    """Translate one frame by (dx, dy) input pixels (uncovered pixels: black, no depth) and its
+    grasps with it, so that the network has to find the collar rather than learn where
+    collars usually are."""
+    import torch
+
+    h, w = rgb.shape[-2:]
+    r, d = torch.zeros_like(rgb), torch.zeros_like(depth)
+    ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
+    xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
+    r[:, yd, xd] = rgb[:, ys, xs]
+    d[:, yd, xd] = depth[:, ys, xs]
+    t = target.clone()
+    t[:, 0] += dx / w
+    t[:, 1] += dy / h
+    return r, d, t
+
+
+def _random_shift(rng, target, h: int, w: int, limit: float) -> tuple[int, int]:
+    """A shift (input pixels) of at most ``limit`` of the frame that keeps both grasps 2 %
+    inside it (none along an axis where they already lie closer to the border)."""
+    out = []
+    for axis, size in ((0, w), (1, h)):
+        lo = max(-limit, 0.02 - float(target[:, axis].min()))
+        hi = min(limit, 0.98 - float(target[:, axis].max()))
+        out.append(round(float(rng.uniform(lo, hi)) * size) if hi > lo else 0)
+    return out[0], out[1]
+
+
 def regression_loss(pred, target, position_weight: float = 10.0):
     """Smooth-L1 on the pixel shares (times ``position_weight``) plus 1 - cos of the angle
     between predicted and target directions, averaged over the batch and both sides."""
@@ -102,6 +131,7 @@ def train_regressor(
     batch_size: int = 8,
     lr: float = 1e-3,
     input_size: Sequence[int] = (120, 160),
+    shift: float = 0.0,
     backbone: str = "resnet18",
     seed: int = 0,
     threads: int = 1,
@@ -123,6 +153,8 @@ def train_regressor(
         batch_size: frames per step.
         lr: Adam's learning rate.
         input_size: network input (h, w).
+        shift: largest random translation of a training frame, as a share of its size (0:
+            none); both grasps stay inside the frame.
         backbone: torchvision ResNet name.
         seed: seeds the initialisation, the flips and the order.
         threads: torch threads.
@@ -186,6 +218,7 @@ def train_regressor(
         g = torch.Generator().manual_seed(seed * 1000 + epoch)
         order = torch.randperm(len(rgb), generator=g)
         flips = torch.rand(len(rgb), generator=g) < 0.5
+        shift_rng = np.random.default_rng([seed, epoch])
         model.train()
         t1, total = time.perf_counter(), 0.0
         for s in range(steps_per_epoch):
@@ -196,6 +229,13 @@ def train_regressor(
                 fr, fd, ft = _flip(r[f], d[f], t[f])
                 r, d, t = r.clone(), d.clone(), t.clone()
                 r[f], d[f], t[f] = fr, fd, ft
+            if shift > 0:
+                moved = [_shift(r[k], d[k], t[k], *_random_shift(
+                    shift_rng, t[k].numpy(), r.shape[-2], r.shape[-1], shift))
+                    for k in range(len(idx))]
+                r = torch.stack([m[0] for m in moved])
+                d = torch.stack([m[1] for m in moved])
+                t = torch.stack([m[2] for m in moved])
             loss = regression_loss(model(r, d), t)
             opt.zero_grad()
             loss.backward()
