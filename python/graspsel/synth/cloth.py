@@ -59,6 +59,8 @@ class ClothModel:
     n_constraints: int = field(default=0)
     # Sparse operators built on first use by the averaged contact path (see _contact_operators).
     _operators: tuple | None = field(default=None, repr=False, compare=False)
+    # The excluded pair codes as a lookup table (see _excluded_bits).
+    _excluded_table: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def n(self) -> int:
@@ -393,13 +395,14 @@ def _project_tether_table(
 ) -> None:
     """The tether projection on the (anchors x vertices) table: the same arithmetic as the
     scattered form, in the same order (a vertex's targets summed anchor by anchor)."""
-    d = p[None, :, :] - p[anchors][:, None, :]
+    pa = p[anchors][:, None, :]
+    d = p[None, :, :] - pa
     dist = np.sqrt(np.einsum("anj,anj->an", d, d))
     over = dist > table
     if not over.any():
         return
     with np.errstate(divide="ignore", invalid="ignore"):
-        target = p[anchors][:, None, :] + d * (table / dist)[:, :, None]
+        target = pa + d * (table / dist)[:, :, None]
     cnt = over.sum(axis=0)
     moved = cnt > 0
     total = np.where(over[:, :, None], target, 0.0).sum(axis=0)
@@ -432,9 +435,19 @@ def _contacts(model: ClothModel, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     if len(i) == 0 or len(model.exclude) == 0:
         return i, j
     codes = i * len(q) + j
-    pos = np.minimum(np.searchsorted(model.exclude, codes), len(model.exclude) - 1)
-    keep = model.exclude[pos] != codes
+    keep = ~_excluded_bits(model, len(q))[codes]
     return i[keep], j[keep]
+
+
+def _excluded_bits(model: ClothModel, n_q: int) -> np.ndarray:
+    """The excluded pair codes as a boolean table over all codes (n_q² entries, ~16 MB for a
+    garment): a lookup instead of a binary search per candidate pair."""
+    table = model._excluded_table
+    if table is None or len(table) != n_q * n_q:
+        table = np.zeros(n_q * n_q, dtype=bool)
+        table[model.exclude] = True
+        model._excluded_table = table
+    return table
 
 
 def _contact_operators(model: ClothModel) -> tuple:
@@ -684,8 +697,16 @@ def step(
             touched = _self_collide(
                 model, p, w, ci, cj, x_prev=x, friction=friction, average=contact_average
             )
+        if capsules:
+            lo, hi = p.min(axis=0), p.max(axis=0)
         for cap in capsules:
-            push_out_of_capsule(p, w, cap, margin)
+            # A capsule whose box (grown by radius and margin) misses the cloth's box has
+            # nothing to push: skipped, with the same result.
+            reach = cap.radius + margin
+            if np.all(np.minimum(cap.a, cap.b) - reach <= hi) and np.all(
+                np.maximum(cap.a, cap.b) + reach >= lo
+            ):
+                push_out_of_capsule(p, w, cap, margin)
         for f in projectors:
             f(p, w)
         v = (p - x) / h
