@@ -303,8 +303,10 @@ def model_path(row: Row, out: Path, shipped: Path | None) -> Path | None:
 
 
 # The regression baseline's recipe (docs/experiments.md says why these sizes).
-REGRESSION = {"epochs": 30, "batch_size": 8, "lr": 1e-3, "input_size": (120, 160),
-              "shift": 0.15, "seed": 0}
+# (shift=0.15, 30 epochs was tried second; under this session's load an epoch took 6 minutes
+# instead of 20-40 s, so it was stopped after one: docs/experiments.md.)
+REGRESSION = {"epochs": 20, "batch_size": 8, "lr": 1e-3, "input_size": (120, 160),
+              "shift": 0.0, "seed": 0}
 
 
 def train_regression(out: Path, base: Path = BASE_DATA, log: Any = print) -> Path:
