@@ -14,11 +14,13 @@ from graspsel.sim.trial import (
     GRIP_FORCE,
     PAD_AREA,
     REST_SPEED,
+    SPEED_WINDOW,
     body_area,
     front_coverage,
     grasp_pose,
     hold_capacity,
     jaw_bite,
+    motion_profile,
 )
 from graspsel.synth import garment
 from graspsel.synth.dataset import write_dataset
@@ -75,6 +77,30 @@ def test_select_grasps_hold_the_collar_and_unfold(scene, select_result):
     assert r.settled == (r.speed_rms < REST_SPEED)
     # Caught cloth is on the collar or the panel right under it, not the garment's far side.
     assert 0 < r.coverage <= 1.05
+
+
+def test_settled_only_below_the_rest_bound(scene, grasps):
+    # Scored one step after the arms stop, the garment is still swinging: not settled, and the
+    # speed that says so is reported ...
+    moving = trial(scene, grasps, settle_steps=3, move_steps=20, final_steps=1)
+    assert moving.held == (True, True)
+    assert not moving.settled and moving.speed_rms > REST_SPEED
+    assert moving.settle_seconds == pytest.approx(1 / 60)
+    # ... while the wait ends, settled, at the first window (SPEED_WINDOW steps) whose speed
+    # is under the bound: here a bound of 1 m/s, which the swing is under after a window.
+    loose = trial(scene, grasps, settle_steps=3, move_steps=20, rest_speed=1.0)
+    assert loose.settled and loose.speed_rms < 1.0
+    assert loose.settle_seconds == pytest.approx(SPEED_WINDOW / 60)
+    assert loose.extra["speed_history"] == [pytest.approx(loose.speed_rms)]
+
+
+def test_arm_motions_start_and_stop_at_rest():
+    t = np.linspace(0.0, 1.0, 2001)
+    s = np.array([motion_profile(x) for x in t])
+    assert s[0] == 0.0 and s[-1] == pytest.approx(1.0) and np.all(np.diff(s) >= 0)
+    v = np.gradient(s, t)
+    assert abs(v[0]) < 1e-3 and abs(v[-1]) < 1e-3  # no jump in speed at either end
+    assert v.max() == pytest.approx(1.875, rel=1e-3)  # the peak of a minimum-jerk move
 
 
 def test_grasps_on_the_background_miss(scene):

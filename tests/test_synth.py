@@ -318,3 +318,69 @@ def test_stiff_collar_keeps_its_shape_when_hung():
         span.append(np.linalg.norm(x[ids[:, -1]] - x[ids[:, 0]], axis=1).mean())
     flat = g.params.collar_width
     assert abs(span[1] - flat) < abs(span[0] - flat) + 1e-3
+
+
+def _two_layers(gap: float) -> tuple[cloth.ClothModel, np.ndarray]:
+    """Two 5x5-vertex squares 8 cm wide in planes x = 0 and x = gap, with no constraints
+    (contact only), as a ClothModel."""
+    s = np.linspace(0.0, 0.08, 5)
+    yy, zz = np.meshgrid(s, s)
+    sheet = np.stack([np.zeros(yy.size), yy.ravel(), zz.ravel()], axis=1)
+    idx = np.arange(25).reshape(5, 5)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[:-1, 1:], idx[1:, 1:]
+    tri = np.concatenate(
+        [np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)]
+    )
+    x = np.concatenate([sheet, sheet + np.array([gap, 0.0, 0.0])])
+    tri = np.concatenate([tri, tri + 25])
+    # Pairs that touch within a layer at rest (and each point with its own triangles) are
+    # neighbours, not contacts, as build_model excludes them.
+    q = cloth.collision_points(x, tri)
+    n_q = len(q)
+    layer = np.concatenate([np.arange(50) >= 25, np.repeat(np.arange(len(tri)) >= 32, 1)])
+    i, j = cloth.close_pairs(q, 0.03)
+    same = layer[i] == layer[j]
+    empty = np.zeros(0, dtype=np.int64)
+    model = cloth.ClothModel(
+        triangles=tri,
+        inv_mass=np.full(50, 100.0),
+        colours=[],
+        bending=(empty, empty, np.zeros(0), np.zeros(0)),
+        exclude=np.unique(i[same] * n_q + j[same]),
+        thickness=0.01,
+        mass=0.5,
+        edges=np.zeros((0, 2), dtype=np.int64),
+        edge_rest=np.zeros(0),
+    )
+    return model, x
+
+
+def test_prestabilisation_removes_an_overlap_without_giving_it_speed():
+    # Two layers 4 mm apart (the cloth is 1 cm thick) and at rest, gravity along them.
+    model, x = _two_layers(0.004)
+    v = np.zeros_like(x)
+    kw = {"contact_average": True}
+    x_plain, v_plain = cloth.step(model, x, v, **kw)
+    x_pre, v_pre = cloth.step(model, x, v, prestabilize=True, **kw)
+    # Both separate the layers ...
+    for xs in (x_plain, x_pre):
+        assert xs[25:, 0].mean() - xs[:25, 0].mean() > 0.008
+    # ... but only pre-stabilisation does it without shooting them apart (across the layers
+    # the speed is what the push gave them; without it, 6 mm in one substep is ~1 m/s).
+    assert np.abs(v_pre[:, 0]).max() < 0.05
+    assert np.abs(v_plain[:, 0]).max() > 0.3
+
+
+def test_friction_stops_a_pressed_layer_from_sliding():
+    # The front layer slides along the back one at 5 cm/s while pressed 2 mm into it.
+    model, x = _two_layers(0.008)
+    v = np.zeros_like(x)
+    v[25:, 1] = 0.05
+    slid = {}
+    for name, friction in (("none", None), ("cotton", (0.5, 0.4))):
+        _, v1 = cloth.step(model, x, v, friction=friction, contact_average=True)
+        slid[name] = v1[25:, 1].mean() - v1[:25, 1].mean()
+    assert slid["none"] > 0.04  # frictionless contact: the sliding goes on
+    # Within the static cone the contacts stop it: most of it is gone after one step (what is
+    # left is the layers' rim, where fewer contacts hold each vertex).
+    assert abs(slid["cotton"]) < 0.3 * 0.05

@@ -429,6 +429,12 @@ def jaw_bite(x: np.ndarray, tri: np.ndarray, pose: np.ndarray) -> Bite:
     return Bite(verts[near] if near.any() else verts, caught_area, len(taken), kind)
 
 
+def motion_profile(tau: float) -> float:
+    """Share of a motion done at time share ``tau`` in [0, 1]: the minimum-jerk profile
+    10 t^3 - 15 t^4 + 6 t^5, which starts and stops with zero velocity and acceleration."""
+    return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+
+
 def hold_capacity(area: float) -> float:
     """Largest pull (N) a bite of ``area`` square metres holds before it slips out of the pads."""
     return 2.0 * PAD_FRICTION * GRIP_FORCE * min(1.0, area / PAD_AREA)
@@ -646,9 +652,7 @@ def trial(
         begin = current.copy()
         for k in range(steps):
             tau = (k + 1) / steps
-            if SMOOTH_MOTION:
-                tau = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
-            target = begin + (offsets - begin) * tau
+            target = begin + (offsets - begin) * (motion_profile(tau) if SMOOTH_MOTION else tau)
             x, v = cloth.step(
                 model,
                 x,
