@@ -190,6 +190,99 @@ def summarise(recs, real):
     return out
 
 
+def _load(name: str, path: Path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses look their module up while the class is made
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def trial_timing(scenes: int, baseline: Path, size: tuple[int, int], repeats: int) -> dict:
+    """CPU seconds per trial of this checkout's trial and of ``baseline``'s (another checkout's
+    ``sim/trial.py`` with its own ``synth/cloth.py``, loaded beside this one), on the selection's
+    grasps of the held-out trial scenes, interleaved, with the steps each took."""
+    import graspsel
+    from graspsel.sim import trial as trial_now
+    from graspsel.synth import cloth as cloth_now
+    from graspsel.synth.dataset import scene_seed
+    from graspsel.synth.scene import generate_scene
+
+    root = Path(baseline) / "python/graspsel"
+    old_cloth = _load("_baseline_cloth", root / "synth/cloth.py")
+    old_trial_mod = _load("_baseline_trial", root / "sim/trial.py")
+    old_trial_mod.cloth = old_cloth
+    counts = {"now": 0, "baseline": 0}
+
+    def counting(step, key):
+        def wrapped(*a, **kw):
+            counts[key] += 1
+            return step(*a, **kw)
+
+        return wrapped
+
+    trial_mod = sys.modules["graspsel.sim.trial"]
+    now_step = cloth_now.step
+    rows = []
+    for i in range(scenes):
+        s = generate_scene(scene_seed(10_000, i), size=size)
+        g = graspsel.select(s.label, s.depth, camera=s.camera, T_base_camera=s.T_base_camera)
+        if len(g) != 2:
+            continue
+        rec = {"index": i, "now": [], "baseline": []}
+        for _ in range(repeats):
+            for key, fn, mod, step in (
+                ("baseline", old_trial_mod.trial, old_cloth, old_cloth.step),
+                ("now", trial_now, cloth_now, now_step),
+            ):
+                counts[key] = 0
+                mod.step = counting(step, key)
+                try:
+                    t0 = time.process_time()
+                    r = fn(s, g)
+                    rec[key].append(time.process_time() - t0)
+                finally:
+                    mod.step = step
+                rec[f"{key}_steps"] = counts[key]
+                rec[f"{key}_held"] = bool(all(r.held))
+        rows.append(rec)
+    assert trial_mod.cloth.step is now_step
+    both = [r for r in rows if r["now_held"] and r["baseline_held"]]
+
+    def med(key, rs):
+        return float(np.median([np.median(r[key]) for r in rs])) if rs else None
+
+    def per_step(key, rs):
+        return (
+            float(np.median([np.median(r[key]) / r[f"{key}_steps"] for r in rs])) if rs else None
+        )
+
+    out = {
+        "scenes": len(rows),
+        "both_hold": len(both),
+        "repeats": repeats,
+        "seconds_per_trial_median": {"now": med("now", rows), "baseline": med("baseline", rows)},
+        "seconds_per_trial_median_both_hold": {
+            "now": med("now", both),
+            "baseline": med("baseline", both),
+        },
+        "steps_median_both_hold": {
+            k: float(np.median([r[f"{k}_steps"] for r in both])) if both else None
+            for k in ("now", "baseline")
+        },
+        "ms_per_step_median_both_hold": {
+            k: 1e3 * per_step(k, both) if both else None for k in ("now", "baseline")
+        },
+        "rows": rows,
+    }
+    if both:
+        out["ratio_now_over_baseline_both_hold"] = med("now", both) / med("baseline", both)
+        out["ratio_per_step"] = per_step("now", both) / per_step("baseline", both)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--scenes", type=int, default=60, help="scenes (trials run on each)")
@@ -201,7 +294,25 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1000, help="first scene seed")
     ap.add_argument("--workers", type=int, default=1, help="processes (each on one core)")
     ap.add_argument("--out", help="also write the JSON (with per-scene records) here")
+    ap.add_argument(
+        "--trial-timing",
+        type=int,
+        default=0,
+        help="only time trials on this many held-out trial scenes against --baseline",
+    )
+    ap.add_argument(
+        "--baseline", help="another checkout (e.g. a git worktree) whose trial is the baseline"
+    )
+    ap.add_argument("--repeats", type=int, default=1, help="timing repeats per trial")
     args = ap.parse_args(argv)
+    if args.trial_timing:
+        if not args.baseline:
+            ap.error("--trial-timing needs --baseline")
+        res = trial_timing(args.trial_timing, Path(args.baseline), tuple(args.size), args.repeats)
+        res["machine"] = {"cpus": os.cpu_count(), "size": list(args.size)}
+        json.dump(res, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
     jobs = [(args.seed + i, tuple(args.size), args.drape_steps, True) for i in range(args.scenes)]
     jobs += [
         (args.seed + args.scenes + i, tuple(args.size), args.drape_steps, False)

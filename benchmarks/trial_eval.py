@@ -285,6 +285,17 @@ def summarise(rows: list[dict]) -> dict:
             )
             if scored
             else None,
+            "speed_rms_percentiles_when_both_hold": {
+                str(q): float(np.percentile([t["speed_rms"] for t in scored], q))
+                for q in (10, 50, 90, 95, 99)
+            }
+            if scored
+            else None,
+            "settle_seconds_median_when_both_hold": float(
+                np.median([t["settle_seconds"] for t in scored])
+            )
+            if scored and all("settle_seconds" in t for t in scored)
+            else None,
             "spread_at_least_90pct_of_goal": _rate(spread_ok),
             "failures": fails,
             "jaw_outcomes": jaws,
@@ -297,6 +308,9 @@ def summarise(rows: list[dict]) -> dict:
             if any("seconds" in t for t in run)
             else None,
         }
+        if any("success_v1" in t for t in ts):
+            # Legacy rows: the old trial's own criterion (50 % of the old coverage) beside it.
+            m["success_v1"] = _rate([bool(t.get("success_v1")) for t in ts])
         out["methods"][name] = m
     paired = {}
     base = [r["trials"]["select_paper"] for r in rows]
@@ -316,6 +330,22 @@ def summarise(rows: list[dict]) -> dict:
         if "perturbed_select_paper" in r
     ]
     out["one_pixel_flip"] = _rate([a["success"] != b["success"] for a, b in pert])
+    # Every trial scored with both grippers holding (all methods, perturbed ones included).
+    every = [
+        t
+        for r in rows
+        for t in [*r["trials"].values(), r.get("perturbed_select_paper", {})]
+        if t.get("held") and all(t["held"]) and "settled" in t
+    ]
+    out["all_trials_both_hold"] = {
+        "settled": _rate([bool(t["settled"]) for t in every]),
+        "speed_rms_percentiles": {
+            str(q): float(np.percentile([t["speed_rms"] for t in every], q))
+            for q in (10, 50, 90, 95, 99)
+        }
+        if every
+        else None,
+    }
     out["scenes_without_reference"] = sum(r["reference_coverage"] is None for r in rows)
     out["scene_seconds_median"] = float(np.median([r["scene_seconds"] for r in rows]))
     return out
