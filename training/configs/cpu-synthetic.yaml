@@ -1,7 +1,8 @@
 # The shipped model's recipe (docs/model-card.md): BiFCNet on synthetic collar scenes, trained
 # from scratch on this 2-core CPU in about an hour (1 thread, bfloat16 autocast on AMX CPUs).
 #
-#   graspsel synth --out data/synth480 --count 300 --seed 2 --size 480 640
+#   graspsel synth --out data/synth480 --count 300 --seed 2 --size 480 640 \
+#       --train-fraction 0.8333333          # train.txt: scenes 0-249, test.txt: 250-299
 #   graspsel train --config training/configs/cpu-synthetic.yaml --data data/synth480 \
 #       --out runs/cpu-synthetic
 #
@@ -23,10 +24,12 @@ model:
 data:
   format: folder
   train_split: train
-  val_split: val
+  # the test split is only watched (eval.max_frames spread frames every eval_every epochs);
+  # the shipped weights are the last epoch's (last.pt), not a choice made on test frames
+  val_split: test
   workers: 0
 train:
-  epochs: 33
+  epochs: 90
   batch_size: 4
   lr: 0.02
   momentum: 0.9
