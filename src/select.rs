@@ -6,7 +6,7 @@ use crate::camera::Camera;
 use crate::depth::{has_neighbour_depth, nearest_valid_depth, neighbour_depth, DepthSample};
 use crate::error::{Error, Result};
 use crate::flatness::{for_each_flatness, Flatness};
-use crate::mask::Collar;
+use crate::mask::{Collar, MAX_SIDE};
 use crate::nearest::outward_offsets;
 use crate::pose::{grasp_pose, GraspPose, RigidTransform};
 use crate::work::Work;
@@ -45,6 +45,10 @@ pub struct SelectParams {
     pub flatness: Flatness,
     /// Metres per depth unit.
     pub depth_scale: f64,
+    /// Ranked candidates kept per side (at least 1): `Selection::candidates`.
+    pub top_k: usize,
+    /// Least distance in pixels between the two grasps; 0 leaves each side's choice alone.
+    pub min_separation: usize,
 }
 
 impl SelectParams {
@@ -61,7 +65,30 @@ impl SelectParams {
             min_neighbours: min_neighbours.unwrap_or(2 * radius),
             flatness,
             depth_scale,
+            top_k: 1,
+            min_separation: 0,
         })
+    }
+
+    /// Keeps the `top_k` best candidates of each side, in rank order (at least 1).
+    pub fn with_top_k(mut self, top_k: usize) -> Result<Self> {
+        if top_k == 0 {
+            return Err(Error::invalid("top_k", "must be at least 1, got 0"));
+        }
+        self.top_k = top_k;
+        Ok(self)
+    }
+
+    /// Chooses the two grasps at least `pixels` apart in the image (see [`select`]).
+    pub fn with_min_separation(mut self, pixels: usize) -> Result<Self> {
+        if pixels >= MAX_SIDE {
+            return Err(Error::invalid(
+                "min_separation",
+                format!("must be below {MAX_SIDE} pixels, got {pixels}"),
+            ));
+        }
+        self.min_separation = pixels;
+        Ok(self)
     }
 }
 
@@ -110,6 +137,13 @@ pub struct SideStats {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Selection {
     pub grasps: Vec<PixelGrasp>,
+    /// Per side (left, right), up to `top_k` candidates in rank order; the first of a side is
+    /// its grasp. With a minimum separation, only candidates that far from the other side's
+    /// grasp are listed.
+    pub candidates: [Vec<PixelGrasp>; 2],
+    /// The options the grasps were chosen with.
+    pub top_k: usize,
+    pub min_separation: usize,
     pub centre: Option<(f64, f64)>,
     pub n_outer: usize,
     pub n_inner: usize,
@@ -171,10 +205,11 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
     let mut work = Work::default();
     let offsets = outward_offsets(&collar, &mut work);
     let (mut left, mut right) = (SideStats::default(), SideStats::default());
-    // Best (quantised F, raw F, outer index) per side. F arrives in the order of
-    // `collar.outer`, row-major, so the first of equal keys is the one with the smallest
-    // (row, column).
-    let mut best: [Option<(i64, f64, usize)>; 2] = [None, None];
+    // Per side, the candidates with depth as (quantised F, outer index, F). F arrives in the
+    // order of `collar.outer`, row-major, so ordering by (key, index) is ordering by
+    // (F, row, column). With the default options only each side's best is kept.
+    let keep_all = params.top_k > 1 || params.min_separation > 0;
+    let mut ranked: [Vec<(i64, usize, f64)>; 2] = [Vec::new(), Vec::new()];
     if let (Some((centre_u, _)), Some(offsets)) = (collar.centre, offsets.as_deref()) {
         for_each_flatness(
             &collar,
@@ -195,14 +230,69 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
                 // round() for F ≥ 0 without a libm call: x + 0.5 is exact for x < 2^52, and
                 // F ≤ 1.
                 let key = (fv / FLATNESS_RESOLUTION + 0.5) as i64;
-                if best[side].is_none_or(|b| key < b.0) {
-                    best[side] = Some((key, fv, k));
+                let list = &mut ranked[side];
+                match list.first_mut() {
+                    _ if keep_all => list.push((key, k, fv)),
+                    None => list.push((key, k, fv)),
+                    Some(b) if key < b.0 => *b = (key, k, fv),
+                    Some(_) => {}
                 }
             },
         );
     }
+    let at = |&(_, k, _): &(i64, usize, f64)| {
+        let (v, u) = collar.outer_rc(k);
+        (u as i64, v as i64)
+    };
+    let min_d2 = (params.min_separation as i64).pow(2);
+    let apart = |a: (i64, i64), b: (i64, i64)| (a.0 - b.0).pow(2) + (a.1 - b.1).pow(2) >= min_d2;
+    // The indices into `ranked` of the chosen grasp per side.
+    let mut chosen: [Option<usize>; 2] = [None, None];
+    if params.min_separation > 0 {
+        for list in &mut ranked {
+            list.sort_unstable_by_key(|&(key, k, _)| (key, k));
+        }
+        let [l, r] = &ranked;
+        if !l.is_empty() && !r.is_empty() {
+            // The right candidates' bounding box: a left candidate whose distance to its
+            // farthest corner is below the separation has no partner, and is skipped.
+            let (mut lo, mut hi) = ((i64::MAX, i64::MAX), (i64::MIN, i64::MIN));
+            for c in r {
+                let (u, v) = at(c);
+                lo = (lo.0.min(u), lo.1.min(v));
+                hi = (hi.0.max(u), hi.1.max(v));
+            }
+            let has_partner = |i: usize| {
+                let (u, v) = at(&l[i]);
+                let far = |p: i64, a: i64, b: i64| (p - a).abs().max((p - b).abs());
+                apart((0, 0), (far(u, lo.0, hi.0), far(v, lo.1, hi.1)))
+            };
+            let allowed = |i, j| apart(at(&l[i]), at(&r[j]));
+            let pair = best_pair(l, r, has_partner, allowed, &mut work);
+            chosen = match pair {
+                Some((i, j)) => [Some(i), Some(j)],
+                // No pair is far enough apart: the flatter side's best alone (left on a tie).
+                None if (l[0].0, 0) <= (r[0].0, 1) => [Some(0), None],
+                None => [None, Some(0)],
+            };
+        } else {
+            chosen = [(!l.is_empty()).then_some(0), (!r.is_empty()).then_some(0)];
+        }
+    } else {
+        for (side, list) in ranked.iter_mut().enumerate() {
+            if list.len() > params.top_k {
+                list.select_nth_unstable_by_key(params.top_k - 1, |&(key, k, _)| (key, k));
+                list.truncate(params.top_k);
+            }
+            list.sort_unstable_by_key(|&(key, k, _)| (key, k));
+            chosen[side] = (!list.is_empty()).then_some(0);
+        }
+    }
     let mut selection = Selection {
         grasps: Vec::new(),
+        candidates: [Vec::new(), Vec::new()],
+        top_k: params.top_k,
+        min_separation: params.min_separation,
         centre: collar.centre,
         n_outer: collar.n_outer,
         n_inner: collar.n_inner,
@@ -213,16 +303,13 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
     let Some(offsets) = offsets else {
         return Ok(selection);
     };
-    for (side, choice) in [Side::Left, Side::Right].into_iter().zip(best) {
-        let Some((_, fv, k)) = choice else {
-            continue;
-        };
+    let grasp = |side: Side, &(_, k, fv): &(i64, usize, f64)| {
         let (v, u) = collar.outer_rc(k);
         let z = neighbour_depth(&depth, v, u, params.depth_scale)
             .expect("a candidate has a valid 4-neighbour depth");
         let (k_cos, k_sin) = offsets[k].unit();
         let pose = camera.map(|(cam, t)| grasp_pose(cam, t, u as f64, v as f64, z, k_cos, k_sin));
-        selection.grasps.push(PixelGrasp {
+        PixelGrasp {
             side,
             u,
             v,
@@ -231,9 +318,63 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
             k_sin,
             depth: z,
             pose,
-        });
+        }
+    };
+    for (s, side) in [Side::Left, Side::Right].into_iter().enumerate() {
+        let Some(i) = chosen[s] else { continue };
+        let other = chosen[1 - s].map(|j| at(&ranked[1 - s][j]));
+        selection.grasps.push(grasp(side, &ranked[s][i]));
+        // The chosen grasp is the side's best candidate that far from the other grasp (see
+        // `best_pair`), so it comes first.
+        selection.candidates[s] = ranked[s]
+            .iter()
+            .filter(|c| other.is_none_or(|o| apart(at(c), o)))
+            .take(params.top_k)
+            .map(|c| grasp(side, c))
+            .collect();
     }
     Ok(selection)
+}
+
+/// The pair (i, j) of a left and a right candidate, both lists sorted by (quantised F, row,
+/// column), that `apart(i, j)` allows and that has the smallest sum of quantised F; ties go
+/// to the better left candidate, then the better right one. `None` when no pair is allowed.
+///
+/// Exact by branch and bound: for each left candidate in rank order, the first allowed right
+/// one is its best partner; the scan stops once no later pair can have a smaller sum. A left
+/// candidate skips only right candidates it does not allow, so the work is at most the
+/// number of left candidates scanned times (the right candidates within the separation of
+/// one of them + 1); `has_partner(i)`, a cheap test that is false only where no right
+/// candidate is allowed, skips left candidates without a partner. In the worst case
+/// (partners only at the end of the ranking) that is O(left × right).
+fn best_pair(
+    l: &[(i64, usize, f64)],
+    r: &[(i64, usize, f64)],
+    has_partner: impl Fn(usize) -> bool,
+    apart: impl Fn(usize, usize) -> bool,
+    work: &mut Work,
+) -> Option<(usize, usize)> {
+    let mut best: Option<(i64, usize, usize)> = None;
+    for (i, a) in l.iter().enumerate() {
+        if best.is_some_and(|b| a.0 + r[0].0 >= b.0) {
+            break;
+        }
+        work.pair_checks += 1;
+        if !has_partner(i) {
+            continue;
+        }
+        for (j, b) in r.iter().enumerate() {
+            work.pair_checks += 1;
+            if best.is_some_and(|p| a.0 + b.0 >= p.0) {
+                break;
+            }
+            if apart(i, j) {
+                best = Some((a.0 + b.0, i, j));
+                break;
+            }
+        }
+    }
+    best.map(|(_, i, j)| (i, j))
 }
 
 /// The grasp at a given pixel (u, v) with outward image direction `direction` (any non-zero

@@ -16,11 +16,17 @@ pub struct Work {
     /// Additions and subtractions of one pixel's or one column's values in the flatness
     /// window sums.
     pub window_updates: u64,
+    /// Pairs of a left and a right candidate compared by a minimum separation.
+    pub pair_checks: u64,
 }
 
 impl Work {
     /// The sum of all counts.
     pub fn total(&self) -> u64 {
-        self.column_lookups + self.envelope_sites + self.grid_cells + self.window_updates
+        self.column_lookups
+            + self.envelope_sites
+            + self.grid_cells
+            + self.window_updates
+            + self.pair_checks
     }
 }

@@ -391,3 +391,163 @@ fn grasp_at_rebuilds_the_pose_select_chose_and_borrows_depth_within_its_radius()
     assert_eq!(err(0, 0, (f64::NAN, 1.0)), "direction");
     assert_eq!(err(0, 0, (f64::INFINITY, 1.0)), "direction");
 }
+
+/// Per side, the oracle's candidates with depth as ((quantised F, row, column), F), ranked.
+fn ranked_oracle(
+    mask: &Array2<u8>,
+    depth: &Array2<u16>,
+    radius: usize,
+) -> [Vec<((i64, usize, usize), f64)>; 2] {
+    let (h, w) = mask.dim();
+    let f = flatness(mask, radius, 2 * radius, false);
+    let pts: Vec<(usize, usize)> = mask
+        .indexed_iter()
+        .filter(|(_, &v)| v == 1 || v == 2)
+        .map(|(p, _)| p)
+        .collect();
+    let cu = pts.iter().map(|p| p.1 as f64).sum::<f64>() / pts.len() as f64;
+    let valid = |r: usize, c: usize| {
+        (r > 0 && depth[[r - 1, c]] != 0)
+            || (r + 1 < h && depth[[r + 1, c]] != 0)
+            || (c > 0 && depth[[r, c - 1]] != 0)
+            || (c + 1 < w && depth[[r, c + 1]] != 0)
+    };
+    let mut out = [Vec::new(), Vec::new()];
+    for ((r, c), &fv) in f.indexed_iter() {
+        if fv.is_nan() || !valid(r, c) {
+            continue;
+        }
+        let side = usize::from(c as f64 >= cu);
+        out[side].push((((fv / FLATNESS_RESOLUTION).round() as i64, r, c), fv));
+    }
+    for list in &mut out {
+        list.sort_by_key(|e| e.0);
+    }
+    out
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(100))]
+
+    #[test]
+    fn top_k_lists_each_sides_best_candidates_in_rank_order(
+        mask in mask_strategy(24), radius in 1usize..4, top_k in 1usize..6,
+        holes in prop::collection::vec((0usize..24, 0usize..24), 0..40)
+    ) {
+        let (h, w) = mask.dim();
+        let mut depth = flat_depth(h, w);
+        for (r, c) in holes { if r < h && c < w { depth[[r, c]] = 0; } }
+        let params = SelectParams::new(radius, None, Flatness::Paper, 0.001).unwrap()
+            .with_top_k(top_k).unwrap();
+        let sel = select(mask.view(), 1u8, 2u8, depth.view(), &params, None).unwrap();
+        let default = SelectParams::new(radius, None, Flatness::Paper, 0.001).unwrap();
+        let plain = select(mask.view(), 1u8, 2u8, depth.view(), &default, None).unwrap();
+        prop_assert_eq!(&sel.grasps, &plain.grasps);
+        if !mask.iter().any(|&v| v == 2) || !mask.iter().any(|&v| v == 1) {
+            prop_assert!(sel.candidates.iter().all(|c| c.is_empty()));
+            return Ok(());
+        }
+        let want = ranked_oracle(&mask, &depth, radius);
+        for side in 0..2 {
+            let got: Vec<(usize, usize)> =
+                sel.candidates[side].iter().map(|g| (g.v, g.u)).collect();
+            let expect: Vec<(usize, usize)> =
+                want[side].iter().take(top_k).map(|e| (e.0 .1, e.0 .2)).collect();
+            prop_assert_eq!(&got, &expect, "side {}", side);
+            if let Some(first) = sel.candidates[side].first() {
+                prop_assert!(sel.grasps.contains(first));
+            }
+            for (g, e) in sel.candidates[side].iter().zip(&want[side]) {
+                prop_assert!(close(g.flatness, e.1, 1e-9));
+            }
+        }
+    }
+
+    #[test]
+    fn min_separation_gives_the_allowed_pair_with_the_smallest_sum_of_f(
+        mask in mask_strategy(24), radius in 1usize..3, sep in 1usize..30, top_k in 1usize..4,
+    ) {
+        let (h, w) = mask.dim();
+        let depth = flat_depth(h, w);
+        let params = SelectParams::new(radius, None, Flatness::Paper, 0.001).unwrap()
+            .with_top_k(top_k).unwrap().with_min_separation(sep).unwrap();
+        let sel = select(mask.view(), 1u8, 2u8, depth.view(), &params, None).unwrap();
+        if !mask.iter().any(|&v| v == 2) || !mask.iter().any(|&v| v == 1) {
+            prop_assert!(sel.grasps.is_empty());
+            return Ok(());
+        }
+        let [l, r] = ranked_oracle(&mask, &depth, radius);
+        let d2 = |a: (i64, usize, usize), b: (i64, usize, usize)| {
+            a.1.abs_diff(b.1).pow(2) + a.2.abs_diff(b.2).pow(2)
+        };
+        // Every pair, literally.
+        let mut best: Option<(i64, (i64, usize, usize), (i64, usize, usize))> = None;
+        for a in &l {
+            for b in &r {
+                let key = (a.0 .0 + b.0 .0, a.0, b.0);
+                if d2(a.0, b.0) >= sep * sep && best.is_none_or(|p| key < p) {
+                    best = Some(key);
+                }
+            }
+        }
+        let got: Vec<(Side, usize, usize)> =
+            sel.grasps.iter().map(|g| (g.side, g.v, g.u)).collect();
+        let want: Vec<(Side, usize, usize)> = match (best, l.first(), r.first()) {
+            (Some((_, a, b)), _, _) => vec![(Side::Left, a.1, a.2), (Side::Right, b.1, b.2)],
+            (None, Some(a), Some(b)) if a.0 .0 <= b.0 .0 => vec![(Side::Left, a.0 .1, a.0 .2)],
+            (None, Some(_), Some(b)) => vec![(Side::Right, b.0 .1, b.0 .2)],
+            (None, Some(a), None) => vec![(Side::Left, a.0 .1, a.0 .2)],
+            (None, None, Some(b)) => vec![(Side::Right, b.0 .1, b.0 .2)],
+            (None, None, None) => vec![],
+        };
+        prop_assert_eq!(&got, &want);
+        // Each side's list: its best candidates at least `sep` from the other grasp.
+        for (side, list) in [(0usize, &l), (1, &r)] {
+            let other = sel.grasps.iter().find(|g| g.side as usize != side)
+                .map(|g| (0i64, g.v, g.u));
+            let expect: Vec<(usize, usize)> = list.iter()
+                .filter(|e| other.is_none_or(|o| d2(e.0, o) >= sep * sep))
+                .take(top_k).map(|e| (e.0 .1, e.0 .2)).collect();
+            let here = sel.grasps.iter().any(|g| g.side as usize == side);
+            let got: Vec<(usize, usize)> =
+                sel.candidates[side].iter().map(|g| (g.v, g.u)).collect();
+            prop_assert_eq!(&got, &(if here { expect } else { vec![] }), "side {}", side);
+        }
+    }
+}
+
+#[test]
+fn top_k_and_min_separation_are_checked() {
+    let p = SelectParams::new(3, None, Flatness::Paper, 0.001).unwrap();
+    assert_eq!(p.with_top_k(0).unwrap_err().arg(), "top_k");
+    assert_eq!(
+        p.with_min_separation(1 << 30).unwrap_err().arg(),
+        "min_separation"
+    );
+    assert_eq!((p.top_k, p.min_separation), (1, 0));
+}
+
+#[test]
+fn a_separation_wider_than_the_collar_leaves_one_grasp_and_is_cheap() {
+    let mask = collar_mask(120, 160, 40.0, 28.0, 6.0, 5.0);
+    let depth = flat_depth(120, 160);
+    let params = SelectParams::new(3, None, Flatness::Paper, 0.001)
+        .unwrap()
+        .with_min_separation(500)
+        .unwrap();
+    let sel = select(mask.view(), 1, 2, depth.view(), &params, None).unwrap();
+    assert_eq!(sel.grasps.len(), 1);
+    // No right candidate is 500 px from any left one: the bounding-box test skips every left
+    // candidate after one check each, without comparing pairs.
+    assert!(sel.work.pair_checks <= sel.left.candidates as u64);
+    // A separation the collar allows keeps both grasps that far apart.
+    let params = SelectParams::new(3, None, Flatness::Paper, 0.001)
+        .unwrap()
+        .with_min_separation(60)
+        .unwrap();
+    let sel = select(mask.view(), 1, 2, depth.view(), &params, None).unwrap();
+    let [a, b] = &sel.grasps[..] else {
+        panic!("{:?}", sel.grasps)
+    };
+    assert!((a.u.abs_diff(b.u).pow(2) + a.v.abs_diff(b.v).pow(2)) >= 3600);
+}

@@ -121,6 +121,22 @@ class Selection:
     @property
     def grasps(self) -> list[Grasp]: ...
     @property
+    def left_candidates(self) -> list[Grasp]:
+        """Up to ``top_k`` left candidates, best (smallest (F, row, column)) first; the first
+        is the left grasp. With ``min_separation``, only candidates at least that far from
+        the right grasp."""
+    @property
+    def right_candidates(self) -> list[Grasp]:
+        """Up to ``top_k`` right candidates, best first (as ``left_candidates``)."""
+    def candidates(self, side: Literal["left", "right"]) -> list[Grasp]:
+        """``left_candidates`` or ``right_candidates``; another side is an ``InputError``."""
+    @property
+    def top_k(self) -> int:
+        """The ``top_k`` the selection was made with."""
+    @property
+    def min_separation(self) -> int:
+        """The ``min_separation`` (pixels) the selection was made with; 0: none."""
+    @property
     def centre(self) -> tuple[float, float] | None:
         """Mean (u, v) of the collar's outer and inner pixels."""
     @property
@@ -135,9 +151,12 @@ class Selection:
     @property
     def work(self) -> dict[str, int]:
         """Elementary steps of the core past its one pass over the image: ``column_lookups``,
-        ``envelope_sites``, ``grid_cells``, ``window_updates`` and their ``total``. A
-        machine-independent cost, which follows the number of collar pixels."""
-    def to_dict(self) -> dict[str, Any]: ...
+        ``envelope_sites``, ``grid_cells``, ``window_updates``, ``pair_checks`` (the
+        minimum-separation search) and their ``total``. A machine-independent cost, which
+        follows the number of collar pixels."""
+    def to_dict(self) -> dict[str, Any]:
+        """Plain Python values; with ``top_k > 1`` also ``left_candidates`` and
+        ``right_candidates``, with ``min_separation`` also that value."""
     def __eq__(self, other: object, /) -> bool: ...
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]: ...
     __hash__: ClassVar[None]  # type: ignore[assignment]
@@ -156,6 +175,8 @@ def select(
     radius: int = 3,
     min_neighbours: int | None = None,
     flatness: _Flatness = "paper",
+    top_k: int = 1,
+    min_separation: int = 0,
 ) -> list[Grasp]:
     """Chooses at most one grasp per side of the collar, left first (SPEC §2-3).
 
@@ -174,6 +195,13 @@ def select(
         radius: half-width r of the (2r+1)x(2r+1) flatness window.
         min_neighbours: fewest other outer pixels in the window for a candidate; default 2r.
         flatness: "paper" (eq. 9) or "circular" (circular variance of the directions).
+        top_k: ranked candidates kept per side, at least 1 (``select_report``'s
+            ``left_candidates`` / ``right_candidates``); the grasps do not depend on it.
+        min_separation: least distance in pixels between the two grasps; 0 (default) leaves
+            each side its own flattest candidate. Otherwise the grasps are the left/right pair
+            at least this far apart with the smallest sum of F (on the
+            ``FLATNESS_RESOLUTION`` grid; ties: the better left, then right candidate), and
+            a single grasp, the flatter side's best, when no pair is that far apart.
 
     Raises:
         InputError: a wrong shape or value; the message and ``arg`` name the argument.
@@ -192,8 +220,11 @@ def select_report(
     radius: int = 3,
     min_neighbours: int | None = None,
     flatness: _Flatness = "paper",
+    top_k: int = 1,
+    min_separation: int = 0,
 ) -> Selection:
-    """``select``, returning the grasps with the collar's centre and per-side candidate counts."""
+    """``select``, returning the grasps with the ranked candidates per side, the collar's centre
+    and per-side candidate counts."""
 
 def flatness_map(
     mask: npt.NDArray[np.integer[Any]],

@@ -32,6 +32,8 @@ pub const SELECT: &[&str] = &[
     "radius",
     "min_neighbours",
     "flatness",
+    "top_k",
+    "min_separation",
 ];
 /// The keywords of `flatness_map`.
 pub const FLATNESS_MAP: &[&str] = &[
@@ -63,6 +65,10 @@ pub struct Args {
     pub camera: Option<(Camera, RigidTransform)>,
     pub side: Side,
     pub search_radius: usize,
+    /// Ranked candidates per side, at least 1.
+    pub top_k: usize,
+    /// Least distance between the two grasps in pixels, 0 for none.
+    pub min_separation: usize,
 }
 
 pub fn type_name(obj: &Bound<'_, PyAny>) -> String {
@@ -158,6 +164,12 @@ impl Args {
         let side = Side::parse(side.as_deref().unwrap_or("left")).map_err(input_error)?;
         let search_radius =
             get("search_radius")?.map_or(Ok(0), |o| non_negative(&o, "search_radius"))?;
+        let top_k = get("top_k")?.map_or(Ok(1), |o| non_negative(&o, "top_k"))?;
+        if top_k == 0 {
+            return Err(invalid("top_k", "must be at least 1, got 0"));
+        }
+        let min_separation =
+            get("min_separation")?.map_or(Ok(0), |o| non_negative(&o, "min_separation"))?;
         let camera = get("camera")?
             .map(|c| {
                 c.cast::<PyCamera>().map(|c| c.get().inner).map_err(|_| {
@@ -195,6 +207,8 @@ impl Args {
             camera: camera.map(|c| (c, transform)),
             side,
             search_radius,
+            top_k,
+            min_separation,
         })
     }
 

@@ -69,6 +69,8 @@ fn select_typed<D: DepthSample + Element, M: MaskElement>(
 ) -> PyResult<Selection> {
     let scale = args.depth_scale_for::<D>(checked)?;
     let params = SelectParams::new(args.radius, args.min_neighbours, args.flatness, scale)
+        .and_then(|p| p.with_top_k(args.top_k))
+        .and_then(|p| p.with_min_separation(args.min_separation))
         .map_err(input_error)?;
     let (m, d) = (mask.as_array(), depth.as_array());
     let camera = args.camera;
@@ -100,12 +102,13 @@ fn run_select(
     with_mask_type!(mask, select_mask(&mask, &depth, &args))
 }
 
-/// Chooses at most one grasp per side of the collar, left first (SPEC §2-3).
+/// Chooses at most one grasp per side of the collar, left first (SPEC §2-3); with
+/// `min_separation` the pair at least that many pixels apart with the smallest sum of F.
 #[pyfunction]
 #[pyo3(signature = (mask, depth, **kwargs),
        text_signature = "(mask, depth, *, camera=None, T_base_camera=None, depth_scale=None, \
                          outer_label=1, inner_label=2, radius=3, min_neighbours=None, \
-                         flatness='paper')")]
+                         flatness='paper', top_k=1, min_separation=0)")]
 pub fn select(
     mask: &Bound<'_, PyAny>,
     depth: &Bound<'_, PyAny>,
@@ -119,13 +122,14 @@ pub fn select(
         .collect())
 }
 
-/// Like `select`, returning a `Selection` with the grasps, the collar's centre, per-side
-/// candidate counts (how many candidates lacked depth) and the work done.
+/// Like `select`, returning a `Selection` with the grasps, the `top_k` ranked candidates of
+/// each side, the collar's centre, per-side candidate counts (how many candidates lacked
+/// depth) and the work done.
 #[pyfunction]
 #[pyo3(signature = (mask, depth, **kwargs),
        text_signature = "(mask, depth, *, camera=None, T_base_camera=None, depth_scale=None, \
                          outer_label=1, inner_label=2, radius=3, min_neighbours=None, \
-                         flatness='paper')")]
+                         flatness='paper', top_k=1, min_separation=0)")]
 pub fn select_report(
     mask: &Bound<'_, PyAny>,
     depth: &Bound<'_, PyAny>,

@@ -260,18 +260,48 @@ type SelectionState = (
     usize,
     (usize, usize),
     (usize, usize),
-    (u64, u64, u64, u64),
+    (u64, u64, u64, u64, u64),
+    (Vec<GraspState>, Vec<GraspState>),
+    (usize, usize),
 );
+
+fn grasp_list(grasps: &[PixelGrasp]) -> Vec<PyGrasp> {
+    grasps.iter().map(|&inner| PyGrasp { inner }).collect()
+}
+
+fn same_grasps(a: &[PixelGrasp], b: &[PixelGrasp]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| same_grasp(x, y))
+}
 
 #[pymethods]
 impl PySelection {
     #[getter]
     fn grasps(&self) -> Vec<PyGrasp> {
-        self.inner
-            .grasps
-            .iter()
-            .map(|&inner| PyGrasp { inner })
-            .collect()
+        grasp_list(&self.inner.grasps)
+    }
+    /// Up to `top_k` left candidates, best first; the first is the left grasp. With
+    /// `min_separation`, only those at least that far from the right grasp.
+    #[getter]
+    fn left_candidates(&self) -> Vec<PyGrasp> {
+        grasp_list(&self.inner.candidates[0])
+    }
+    /// Up to `top_k` right candidates, best first (as `left_candidates`).
+    #[getter]
+    fn right_candidates(&self) -> Vec<PyGrasp> {
+        grasp_list(&self.inner.candidates[1])
+    }
+    /// The candidate list of `side` ("left" or "right").
+    fn candidates(&self, side: &str) -> PyResult<Vec<PyGrasp>> {
+        let side = Side::parse(side).map_err(super::input_error)?;
+        Ok(grasp_list(&self.inner.candidates[side as usize]))
+    }
+    #[getter]
+    fn top_k(&self) -> usize {
+        self.inner.top_k
+    }
+    #[getter]
+    fn min_separation(&self) -> usize {
+        self.inner.min_separation
     }
     /// Mean (u, v) of the collar's pixels; None when the mask has none.
     #[getter]
@@ -305,6 +335,7 @@ impl PySelection {
         d.set_item("envelope_sites", w.envelope_sites)?;
         d.set_item("grid_cells", w.grid_cells)?;
         d.set_item("window_updates", w.window_updates)?;
+        d.set_item("pair_checks", w.pair_checks)?;
         d.set_item("total", w.total())?;
         Ok(d)
     }
@@ -321,19 +352,32 @@ impl PySelection {
         d.set_item("n_inner", self.n_inner())?;
         d.set_item("left", self.left(py)?)?;
         d.set_item("right", self.right(py)?)?;
+        // The ranked lists only when more than the grasps themselves were asked for, so the
+        // default output stays as it was.
+        if self.inner.top_k > 1 {
+            for (key, list) in [("left_candidates", 0), ("right_candidates", 1)] {
+                let out = PyList::empty(py);
+                for g in grasp_list(&self.inner.candidates[list]) {
+                    out.append(g.to_dict(py)?)?;
+                }
+                d.set_item(key, out)?;
+            }
+        }
+        if self.inner.min_separation > 0 {
+            d.set_item("min_separation", self.inner.min_separation)?;
+        }
         Ok(d)
     }
 
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
         other.cast::<PySelection>().is_ok_and(|o| {
             let (a, b) = (&self.inner, &o.get().inner);
-            a.grasps.len() == b.grasps.len()
-                && a.grasps
-                    .iter()
-                    .zip(&b.grasps)
-                    .all(|(x, y)| same_grasp(x, y))
+            same_grasps(&a.grasps, &b.grasps)
+                && same_grasps(&a.candidates[0], &b.candidates[0])
+                && same_grasps(&a.candidates[1], &b.candidates[1])
                 && (a.centre, a.n_outer, a.n_inner, a.left, a.right, a.work)
                     == (b.centre, b.n_outer, b.n_inner, b.left, b.right, b.work)
+                && (a.top_k, a.min_separation) == (b.top_k, b.min_separation)
         })
     }
 
@@ -355,7 +399,13 @@ impl PySelection {
                 w.envelope_sites,
                 w.grid_cells,
                 w.window_updates,
+                w.pair_checks,
             ),
+            (
+                s.candidates[0].iter().map(grasp_state).collect(),
+                s.candidates[1].iter().map(grasp_state).collect(),
+            ),
+            (s.top_k, s.min_separation),
         );
         let restore = py.get_type::<PySelection>().getattr("_from_state")?;
         Ok((restore, PyTuple::new(py, [state.into_pyobject(py)?])?))
@@ -363,17 +413,20 @@ impl PySelection {
 
     #[staticmethod]
     fn _from_state(state: SelectionState) -> PyResult<Self> {
-        let (grasps, centre, n_outer, n_inner, left, right, work) = state;
+        let (grasps, centre, n_outer, n_inner, left, right, work, candidates, options) = state;
+        let list = |l: Vec<GraspState>| -> PyResult<Vec<PixelGrasp>> {
+            l.into_iter().map(grasp_from_state).collect()
+        };
         let stats = |(candidates, skipped_no_depth)| SideStats {
             candidates,
             skipped_no_depth,
         };
         Ok(PySelection {
             inner: Selection {
-                grasps: grasps
-                    .into_iter()
-                    .map(grasp_from_state)
-                    .collect::<PyResult<_>>()?,
+                grasps: list(grasps)?,
+                candidates: [list(candidates.0)?, list(candidates.1)?],
+                top_k: options.0,
+                min_separation: options.1,
                 centre,
                 n_outer,
                 n_inner,
@@ -384,6 +437,7 @@ impl PySelection {
                     envelope_sites: work.1,
                     grid_cells: work.2,
                     window_updates: work.3,
+                    pair_checks: work.4,
                 },
             },
         })
