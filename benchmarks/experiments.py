@@ -151,7 +151,14 @@ ROWS = [
 ]
 # Rows that switch on once graspsel.select has their option (the geometry core adds them this
 # session; the keyword names follow its announced signature).
+# min_separation: 70 px is the 25th percentile of the spacing of the rule's two grasps on the
+# exact labels of the 245 training scenes with two grasps (5th 51, median 84 px), so it moves
+# the closest quarter of pairs apart and leaves the rest.
+MIN_SEPARATION_PX = 70
 OPTION_ROWS: list[Row] = [
+    Row("B-minsep-70", "beyond", f"shipped BiFCNet + selection, grasps >= {MIN_SEPARATION_PX} px "
+        "apart (min_separation)", "pipeline", "shipped",
+        select={"min_separation": MIN_SEPARATION_PX}, needs=("min_separation",)),
     Row("B-topk-second", "beyond", "shipped BiFCNet + selection, second-ranked grasp per side "
         "(top_k=2: the robot's IK rejected the first)", "pipeline", "shipped",
         select={"top_k": 2}, needs=("top_k",), pick=1),
@@ -428,11 +435,14 @@ def _tuples(grasps: Sequence[Any]) -> list[list[float]]:
     return [[float(g.pixel[0]), float(g.pixel[1]), *map(float, g.direction)] for g in grasps]
 
 
-def _ranked(selection_grasps: Sequence[Any], pick: int) -> list[Any]:
-    """Per side, the grasp of rank ``pick`` among that side's ranked candidates."""
+def _ranked(selection: Any, pick: int) -> list[Any]:
+    """The selection's grasps, or with ``pick`` > 0 per side the candidate of that rank
+    (``Selection.candidates(side)``, top_k ranked; a side with fewer gives no grasp)."""
+    if pick == 0:
+        return list(selection.grasps)
     out = []
     for side in ("left", "right"):
-        ranked = [g for g in selection_grasps if g.side == side]
+        ranked = list(selection.candidates(side))
         if len(ranked) > pick:
             out.append(ranked[pick])
     return out
@@ -445,9 +455,9 @@ def row_grasps(row: Row, scene: Any, ckpt: Path | None, out: Path) -> tuple[list
     info: dict[str, Any] = {}
     seed = int(scene.params.seed)
     if row.grasps == "labels":
-        g = graspsel.select(scene.label, scene.depth, camera=scene.camera,
-                            T_base_camera=scene.T_base_camera, **row.select)
-        return _ranked(g, row.pick), info
+        sel = graspsel.select_report(scene.label, scene.depth, camera=scene.camera,
+                                     T_base_camera=scene.T_base_camera, **row.select)
+        return _ranked(sel, row.pick), info
     if row.grasps == "regression":
         from graspsel.models.regressor import regressed_grasps
 
@@ -469,7 +479,7 @@ def row_grasps(row: Row, scene: Any, ckpt: Path | None, out: Path) -> tuple[list
     result = pipe.grasps(scene.rgb, scene.depth)
     info.update(note=result.note, dropped_outer=result.dropped_outer,
                 select_seconds=result.timings["select"], segment_seconds=seg.seconds)
-    return _ranked(result.grasps, row.pick), info
+    return (result.grasps if row.pick == 0 else _ranked(result.selection, row.pick)), info
 
 
 def run_trials(rows: Sequence[Row], index: int, *, size: Sequence[int], out: Path,

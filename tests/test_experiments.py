@@ -335,3 +335,16 @@ def test_shift_moves_the_frame_and_its_grasps_together():
         dx, dy = gr._random_shift(rng, target.numpy(), 10, 20, 0.3)
         moved = target[:, :2].numpy() + np.array([dx / 20, dy / 10])
         assert (moved >= 0.02 - 1e-9).all() and (moved <= 0.98 + 1e-9).all()
+
+
+def test_ranked_picks_each_sides_candidate_of_that_rank():
+    from graspsel.examples import collar_example
+
+    ex = _runner()
+    sc = collar_example((96, 128))
+    sel = graspsel.select_report(sc.mask, sc.depth, top_k=3)
+    assert ex._ranked(sel, 0) == list(sel.grasps)
+    second = ex._ranked(sel, 1)
+    assert [g.side for g in second] == ["left", "right"]
+    assert second[0] == sel.candidates("left")[1] and second[1] == sel.candidates("right")[1]
+    assert ex._ranked(graspsel.select_report(sc.mask, sc.depth), 1) == []  # top_k=1: none
