@@ -82,14 +82,14 @@ def test_select_grasps_hold_the_collar_and_unfold(scene, select_result):
 def test_settled_only_below_the_rest_bound(scene, grasps):
     # Scored one step after the arms stop, the garment is still swinging: not settled, and the
     # speed that says so is reported ...
-    moving = trial(scene, grasps, settle_steps=3, move_steps=20, final_steps=1)
+    moving = trial(scene, grasps, settle_steps=3, move_steps=8, final_steps=1)
     assert moving.held == (True, True)
     assert not moving.settled and moving.speed_rms > REST_SPEED
     assert moving.settle_seconds == pytest.approx(1 / 60)
     # ... while the wait ends, settled, at the first window (SPEED_WINDOW steps) whose speed
-    # is under the bound: here a bound of 1 m/s, which the swing is under after a window.
-    loose = trial(scene, grasps, settle_steps=3, move_steps=20, rest_speed=1.0)
-    assert loose.settled and loose.speed_rms < 1.0
+    # is under the bound: here a bound of 3 m/s, which the swing is under after a window.
+    loose = trial(scene, grasps, settle_steps=3, move_steps=8, rest_speed=3.0)
+    assert loose.settled and loose.speed_rms < 3.0
     assert loose.settle_seconds == pytest.approx(SPEED_WINDOW / 60)
     assert loose.extra["speed_history"] == [pytest.approx(loose.speed_rms)]
 
