@@ -5,12 +5,19 @@ core runs no threads) and of `baselines.numpy_select.select_pixels`, both measur
 process in the same run, their ratio, whether both chose the same pixels, and the core's
 operation count (`Selection.work`).
 
+With ``--predictions FILE`` it also times the shipped model's own predicted masks of held-out
+scenes, read from a cache that ``--predict`` writes once (segmenting takes ~1 s a frame, so it
+is not redone on every run; the cache records which checkpoint predicted it):
+
     .venv/bin/python benchmarks/bench_select.py [--repeats 200] [--size 750]
+        [--predictions out/rust/predicted_synth480v2.npz [--predict --dataset DIR
+         --scenes 250-259 --checkpoint CKPT]]
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -78,6 +85,57 @@ def shapes(size: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
+def scene_range(text: str) -> list[int]:
+    """ "250-259" or "250,252" as a list of scene indices."""
+    out: list[int] = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        out.extend(range(int(lo), int(hi or lo) + 1))
+    return out
+
+
+def predict_masks(path: Path, dataset: Path, scenes: list[int], checkpoint: str | None) -> None:
+    """Segments the scenes of a `graspsel synth` folder with a checkpoint (default the shipped
+    model) on one CPU thread and writes their predicted masks, depths and true labels to
+    ``path`` (.npz), with the checkpoint's path and SHA-256."""
+    import io
+
+    import torch
+
+    from graspsel import io as gio
+    from graspsel.segmenter import Segmenter, default_weights_path
+
+    torch.set_num_threads(1)
+    ckpt = Path(checkpoint) if checkpoint else default_weights_path()
+    seg = Segmenter.from_checkpoint(ckpt, device="cpu")
+    arrays: dict[str, np.ndarray] = {}
+    for i in scenes:
+        name = f"{i:06d}"
+        bgr = gio.read_image(dataset / "rgb" / f"{name}.png", "rgb")
+        depth = gio.read_image(dataset / "depth" / f"{name}.png", "depth")
+        meta = json.loads((dataset / "meta" / f"{name}.json").read_text())
+        arrays[f"mask_{name}"] = seg.predict(np.ascontiguousarray(bgr[..., ::-1]), depth,
+                                             depth_scale=meta["depth_scale"])
+        arrays[f"depth_{name}"] = depth
+        arrays[f"label_{name}"] = gio.read_image(dataset / "label" / f"{name}.png", "label")
+    arrays["checkpoint"] = np.array(str(ckpt))
+    arrays["checkpoint_sha256"] = np.array(hashlib.sha256(ckpt.read_bytes()).hexdigest())
+    arrays["dataset"] = np.array(str(dataset))
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    with gio.atomic_write(path) as f:
+        f.write(buf.getvalue())
+
+
+def predicted(path: Path) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], dict[str, str]]:
+    """The cached predicted masks with their scenes' depths, and what predicted them."""
+    with np.load(path) as z:
+        masks = {f"predicted_{k[5:]}": (z[k], z[f"depth_{k[5:]}"])
+                 for k in sorted(z.files) if k.startswith("mask_")}
+        about = {k: str(z[k]) for k in ("checkpoint", "checkpoint_sha256", "dataset")}
+    return masks, about
+
+
 def median_seconds(fn, repeats: int) -> float:
     fn()  # warm-up: first-touch page faults and lazy imports are not the steady state
     times = []
@@ -116,12 +174,26 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=200)
     ap.add_argument("--baseline-repeats", type=int, default=10)
     ap.add_argument("--size", type=int, default=750)
+    ap.add_argument("--predictions", type=Path, default=None,
+                    help="also time the predicted masks cached in this .npz")
+    ap.add_argument("--predict", action="store_true",
+                    help="(re)write the --predictions cache first (needs torch)")
+    ap.add_argument("--dataset", type=Path, default=Path("out/data/synth480v2"))
+    ap.add_argument("--scenes", default="250-259", help="held-out scenes to predict")
+    ap.add_argument("--checkpoint", default=None, help="default: the shipped model")
     args = ap.parse_args()
 
     import graspsel
 
     results = {}
     masks = shapes(args.size)
+    about_predictions = None
+    if args.predictions is not None:
+        if args.predict:
+            predict_masks(args.predictions, args.dataset, scene_range(args.scenes),
+                          args.checkpoint)
+        extra, about_predictions = predicted(args.predictions)
+        masks.update(extra)
     for name, (mask, depth) in masks.items():
         ours_s = median_seconds(lambda m=mask, d=depth: graspsel.select(m, d), args.repeats)
         base = median_seconds(lambda m=mask, d=depth: numpy_select.select_pixels(m, d),
@@ -150,6 +222,7 @@ def main() -> None:
         "load_average_1min": round(os.getloadavg()[0], 2),
         "machine": platform.processor() or platform.machine(),
         "numpy": np.__version__,
+        "predictions": about_predictions,
         "results": results,
     }, indent=2))
 
