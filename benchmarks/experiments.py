@@ -482,20 +482,53 @@ def row_grasps(row: Row, scene: Any, ckpt: Path | None, out: Path) -> tuple[list
     return (result.grasps if row.pick == 0 else _ranked(result.selection, row.pick)), info
 
 
+def cached_reference(seed: int, size: Sequence[int], cache: Path | None,
+                     trial_kwargs: Mapping[str, Any] | None = None) -> tuple[bool, Any]:
+    """(found, reference coverage) of a scene from the reference cache, without computing:
+    found is False where the cache has no entry of the current reference version."""
+    from graspsel.sim.reference import REFERENCE_VERSION
+
+    if cache is None:
+        return False, None
+    path = Path(cache) / f"{seed}_{size[0]}x{size[1]}.json"
+    if not path.exists():
+        return False, None
+    key = json.loads(path.read_text()).get("key", {})
+    kw = dict(trial_kwargs or {})
+    if key.get("version") != REFERENCE_VERSION or key.get("trial_kwargs") != \
+            {k: kw[k] for k in sorted(kw)}:
+        return False, None
+    return True, json.loads(path.read_text())["coverage"]
+
+
 def run_trials(rows: Sequence[Row], index: int, *, size: Sequence[int], out: Path,
                ckpts: Mapping[str, Path | None], reference_cache: Path | None,
-               drape_steps: int = 90, trial_kwargs: Mapping[str, Any] | None = None
-               ) -> dict[str, dict]:
-    """Every given row's trial on held-out scene ``index``: {row name: JSON line}."""
+               drape_steps: int = 90, trial_kwargs: Mapping[str, Any] | None = None,
+               compute_references: bool = True) -> dict[str, dict]:
+    """Every given row's trial on held-out scene ``index``: {row name: JSON line}.
+
+    Without ``compute_references`` a scene the reference cache lacks is scored without its
+    reference (``reference_pending``); the summary looks it up again later (the coverage is
+    in the line), so the trial evaluation that fills the cache need not be waited for.
+    """
     from graspsel.sim import trial
     from graspsel.sim.reference import scene_reference
 
     kw = dict(trial_kwargs or {})
     t0 = time.perf_counter()
     scene = load_scene(index, size, out / "scenes", drape_steps)
-    ref = scene_reference(scene, reference_cache, **kw)
-    common = {"index": index, "seed": int(scene.params.seed), "sources": source_hash(),
-              "reference_coverage": ref["coverage"], "scene_seconds": time.perf_counter() - t0}
+    seed = int(scene.params.seed)
+    found, coverage = cached_reference(seed, size, reference_cache, kw)
+    pending = False
+    if not found:
+        if compute_references:
+            coverage = scene_reference(scene, reference_cache, **kw)["coverage"]
+        else:
+            pending = True
+    ref = {"coverage": coverage}
+    common = {"index": index, "seed": seed, "sources": source_hash(),
+              "reference_coverage": ref["coverage"], "reference_pending": pending,
+              "scene_seconds": time.perf_counter() - t0}
     lines = {}
     for row in rows:
         t1 = time.perf_counter()
@@ -554,7 +587,7 @@ def _task(args: tuple) -> tuple[int, dict[str, dict]]:
 def run_rows(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Path,
              ckpts: Mapping[str, Path | None], reference_cache: Path | None, workers: int = 1,
              drape_steps: int = 90, trial_kwargs: Mapping[str, Any] | None = None,
-             log: Any = print) -> None:
+             compute_references: bool = True, log: Any = print) -> None:
     """Run the missing trials of ``rows`` on scenes 0..trials-1, appending one JSON line per
     trial to out/rows/ROW/trials.jsonl as each scene finishes (a killed run resumes)."""
     from graspsel.io import dumps
@@ -570,7 +603,8 @@ def run_rows(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Path
             todo.append((missing, i, dict(size=tuple(size), out=out, ckpts=dict(ckpts),
                                           reference_cache=reference_cache,
                                           drape_steps=drape_steps,
-                                          trial_kwargs=trial_kwargs)))
+                                          trial_kwargs=trial_kwargs,
+                                          compute_references=compute_references)))
     log(f"{len(todo)} scenes to run for {', '.join(r.name for r in rows)}")
     if not todo:
         return
@@ -604,11 +638,25 @@ def _rate(flags: Sequence[bool]) -> dict[str, Any]:
     return {"rate": k / n if n else None, "k": k, "n": n, "ci95": wilson(k, n)}
 
 
-def summarise_row(lines: Mapping[int, dict], trials: int) -> dict[str, Any]:
-    """Success and well-unfolded rates (Wilson 95 % intervals) over scenes 0..trials-1."""
+def summarise_row(lines: Mapping[int, dict], trials: int,
+                  references: Mapping[int, tuple[bool, Any]] | None = None) -> dict[str, Any]:
+    """Success and well-unfolded rates (Wilson 95 % intervals) over scenes 0..trials-1.
+
+    Args:
+        lines: the row's trial lines by scene index.
+        trials: scenes counted (0..trials-1).
+        references: (found, coverage) per scene index for lines scored while their reference
+            was pending; a scene still without one is left out of the well-unfolded rates.
+    """
     got = [lines[i] for i in sorted(lines) if i < trials]
     ts = [ln["trial"] for ln in got]
-    refs = [ln["reference_coverage"] for ln in got]
+    known = []
+    for ln in got:
+        if ln.get("reference_pending"):
+            known.append((references or {}).get(int(ln["index"]), (False, None)))
+        else:
+            known.append((True, ln["reference_coverage"]))
+    wu = [(t, ref) for t, (ok, ref) in zip(ts, known) if ok]
     fails: dict[str, int] = {}
     for t in ts:
         if not t["success"]:
@@ -618,7 +666,7 @@ def summarise_row(lines: Mapping[int, dict], trials: int) -> dict[str, Any]:
     return {
         "n": len(got),
         "success": _rate([t["success"] for t in ts]),
-        "well_unfolded": {str(th): _rate([_well(t, th, r) for t, r in zip(ts, refs)])
+        "well_unfolded": {str(th): _rate([_well(t, th, r) for t, r in wu])
                           for th in THRESHOLDS},
         "two_grasps": _rate([t.get("failure") != "no grasps" for t in ts]),
         "coverage_median_of_successes": float(np.median(
@@ -634,7 +682,8 @@ def summarise_row(lines: Mapping[int, dict], trials: int) -> dict[str, Any]:
 
 def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Path,
               ckpts: Mapping[str, Path | None], seg: Mapping[str, dict | None],
-              trial_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+              trial_kwargs: Mapping[str, Any] | None = None,
+              reference_cache: Path | None = None) -> dict[str, Any]:
     """Every row's figures (rows without current trials: n = 0, "not run")."""
     physics = trial_key()
     by_name = rows_by_name()
@@ -645,7 +694,13 @@ def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Pat
         src = by_name[row.same_as] if row.same_as else row
         ident = row_identity(src, ckpts.get(src.name), physics, size, trial_kwargs)
         lines[row.name] = read_lines(out / "rows" / src.name / "trials.jsonl", ident)
-        s = summarise_row(lines[row.name], trials)
+        refs = {i: cached_reference(ln["seed"], size, reference_cache, trial_kwargs)
+                for i, ln in lines[row.name].items() if ln.get("reference_pending")}
+        for i, (ok, cov) in refs.items():
+            if ok:  # filled in since: the line's own figures use it from now on
+                lines[row.name][i] = {**lines[row.name][i], "reference_pending": False,
+                                      "reference_coverage": cov}
+        s = summarise_row(lines[row.name], trials, refs)
         s.update(table=row.table, label=row.label, paper=row.paper, model=row.model,
                  checkpoint=str(ckpts.get(src.name)) if ckpts.get(src.name) else None,
                  segmentation=seg.get(row.name), same_as=row.same_as,
@@ -669,8 +724,10 @@ def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Pat
                 "success": mcnemar([x["trial"]["success"] for x in a],
                                    [x["trial"]["success"] for x in b]),
                 "well_unfolded_0.9": mcnemar(
-                    [_well(x["trial"], 0.9, x["reference_coverage"]) for x in a],
-                    [_well(x["trial"], 0.9, x["reference_coverage"]) for x in b]),
+                    [_well(x["trial"], 0.9, x["reference_coverage"]) for x, y in zip(a, b)
+                     if not (x.get("reference_pending") or y.get("reference_pending"))],
+                    [_well(y["trial"], 0.9, y["reference_coverage"]) for x, y in zip(a, b)
+                     if not (x.get("reference_pending") or y.get("reference_pending"))]),
             }
     result["paired"] = paired
     return result
@@ -708,7 +765,9 @@ def markdown_table(summary: Mapping[str, Any]) -> str:
             success = _pct(s["success"]) + ("" if paper[2] is None else f" ({paper[2]:g} %)")
             well = " / ".join(_pct(s["well_unfolded"][str(t)]).split(" [")[0]
                               for t in THRESHOLDS)
-            well += f" ({_pct(s['well_unfolded']['0.9'])} at 0.9)"
+            well += f" ({_pct(s['well_unfolded']['0.9'])} at 0.9"
+            wn = s["well_unfolded"]["0.9"]["n"]
+            well += ")" if wn == s["n"] else f"; n={wn} with a reference so far)"
         if segm is None and s["model"] not in (None,) and s["n"] == 0:
             miou = "not run" + ("" if paper[0] is None else f" ({paper[0]:g} %)")
             pa = "not run" + ("" if paper[1] is None else f" ({paper[1]:g} %)")
@@ -813,6 +872,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--checkpoint", type=Path, help="the shipped model's rows use this "
                     "checkpoint instead of Segmenter.default()")
     ap.add_argument("--reference-cache", type=Path, default=REFERENCE_CACHE)
+    ap.add_argument("--compute-references", action="store_true",
+                    help="run a scene's reference pairs when the cache lacks them (default: "
+                    "score without and look the reference up again at summary time)")
     ap.add_argument("--workers", type=int, default=1, help="processes for the trials")
     ap.add_argument("--train", action="store_true",
                     help="train the recipes' models that are missing (Tables III, IV: hours)")
@@ -865,9 +927,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             log(f"{row.name}: not run ({'no model ' + str(ckpt) if not ok else 'option missing'})")
     if not args.summary_only and runnable:
         run_rows(runnable, trials=args.trials, size=args.size, out=out, ckpts=ckpts,
-                 reference_cache=args.reference_cache, workers=args.workers, log=log)
+                 reference_cache=args.reference_cache, workers=args.workers,
+                 compute_references=args.compute_references, log=log)
     summary = summarise(rows, trials=args.trials, size=args.size, out=out, ckpts=ckpts,
-                        seg=seg)
+                        seg=seg, reference_cache=args.reference_cache)
     from graspsel.io import write_json
 
     write_json(out / "summary.json", summary)

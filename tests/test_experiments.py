@@ -348,3 +348,30 @@ def test_ranked_picks_each_sides_candidate_of_that_rank():
     assert [g.side for g in second] == ["left", "right"]
     assert second[0] == sel.candidates("left")[1] and second[1] == sel.candidates("right")[1]
     assert ex._ranked(graspsel.select_report(sc.mask, sc.depth), 1) == []  # top_k=1: none
+
+
+def test_pending_references_are_looked_up_at_summary_time(tmp_path):
+    from graspsel.sim.reference import REFERENCE_VERSION
+
+    ex = _runner()
+    ok = {"success": True, "failure": "", "coverage": 0.45}
+    lines = {0: {"index": 0, "seed": 11, "trial": ok, "reference_coverage": None,
+                 "reference_pending": True},
+             1: {"index": 1, "seed": 12, "trial": ok, "reference_coverage": 0.9,
+                 "reference_pending": False}}
+    cache = tmp_path / "ref"
+    assert ex.cached_reference(11, (48, 64), cache) == (False, None)
+    refs = {0: ex.cached_reference(11, (48, 64), cache)}
+    s = ex.summarise_row(lines, 2, refs)
+    assert s["success"]["n"] == 2 and s["well_unfolded"]["0.9"]["n"] == 1
+    assert s["well_unfolded"]["0.9"]["k"] == 0  # 0.45 < 0.9 x 0.9
+    cache.mkdir()
+    entry = {"key": {"version": REFERENCE_VERSION, "trial_kwargs": {}}, "coverage": 0.5}
+    (cache / "11_48x64.json").write_text(json.dumps(entry))
+    assert ex.cached_reference(11, (48, 64), cache) == (True, 0.5)
+    s = ex.summarise_row(lines, 2, {0: ex.cached_reference(11, (48, 64), cache)})
+    assert s["well_unfolded"]["0.9"]["n"] == 2 and s["well_unfolded"]["0.9"]["k"] == 1
+    # An entry of another reference version is not used.
+    entry["key"]["version"] = REFERENCE_VERSION - 1
+    (cache / "11_48x64.json").write_text(json.dumps(entry))
+    assert ex.cached_reference(11, (48, 64), cache) == (False, None)
