@@ -304,6 +304,11 @@ def summarise(rows: list[dict]) -> dict:
             )
             if any("seconds" in t for t in run)
             else None,
+            "seconds_per_trial_median_both_hold": float(
+                np.median([t["seconds"] for t in scored if "seconds" in t])
+            )
+            if any("seconds" in t for t in scored)
+            else None,
             "seconds_per_trial_max": float(max(t["seconds"] for t in run if "seconds" in t))
             if any("seconds" in t for t in run)
             else None,
