@@ -11,7 +11,7 @@ is not redone on every run; the cache records which checkpoint predicted it):
 
     .venv/bin/python benchmarks/bench_select.py [--repeats 200] [--size 750]
         [--predictions out/rust/predicted_synth480v2.npz [--predict --dataset DIR
-         --scenes 250-259 --checkpoint CKPT]]
+         --scenes 250-259 --checkpoint CKPT]] [--only large_ring,large_ring_2000_strays]
 """
 
 from __future__ import annotations
@@ -181,6 +181,8 @@ def main() -> None:
     ap.add_argument("--dataset", type=Path, default=Path("out/data/synth480v2"))
     ap.add_argument("--scenes", default="250-259", help="held-out scenes to predict")
     ap.add_argument("--checkpoint", default=None, help="default: the shipped model")
+    ap.add_argument("--only", default=None,
+                    help="comma-separated mask names to time (default: all)")
     args = ap.parse_args()
 
     import graspsel
@@ -194,6 +196,12 @@ def main() -> None:
                           args.checkpoint)
         extra, about_predictions = predicted(args.predictions)
         masks.update(extra)
+    if args.only:
+        keep = args.only.split(",")
+        unknown = sorted(set(keep) - set(masks))
+        if unknown:
+            ap.error(f"--only: unknown masks {unknown}; known: {sorted(masks)}")
+        masks = {k: masks[k] for k in keep} | {"synth_seed0": masks["synth_seed0"]}
     for name, (mask, depth) in masks.items():
         ours_s = median_seconds(lambda m=mask, d=depth: graspsel.select(m, d), args.repeats)
         base = median_seconds(lambda m=mask, d=depth: numpy_select.select_pixels(m, d),
