@@ -392,12 +392,11 @@ fn grasp_at_rebuilds_the_pose_select_chose_and_borrows_depth_within_its_radius()
     assert_eq!(err(0, 0, (f64::INFINITY, 1.0)), "direction");
 }
 
-/// Per side, the oracle's candidates with depth as ((quantised F, row, column), F), ranked.
-fn ranked_oracle(
-    mask: &Array2<u8>,
-    depth: &Array2<u16>,
-    radius: usize,
-) -> [Vec<((i64, usize, usize), f64)>; 2] {
+/// (quantised F, row, column): a candidate's rank key.
+type Key = (i64, usize, usize);
+
+/// Per side, the oracle's candidates with depth as (key, F), ranked.
+fn ranked_oracle(mask: &Array2<u8>, depth: &Array2<u16>, radius: usize) -> [Vec<(Key, f64)>; 2] {
     let (h, w) = mask.dim();
     let f = flatness(mask, radius, 2 * radius, false);
     let pts: Vec<(usize, usize)> = mask
@@ -448,16 +447,15 @@ proptest! {
             return Ok(());
         }
         let want = ranked_oracle(&mask, &depth, radius);
-        for side in 0..2 {
-            let got: Vec<(usize, usize)> =
-                sel.candidates[side].iter().map(|g| (g.v, g.u)).collect();
+        for (side, (cands, wanted)) in sel.candidates.iter().zip(&want).enumerate() {
+            let got: Vec<(usize, usize)> = cands.iter().map(|g| (g.v, g.u)).collect();
             let expect: Vec<(usize, usize)> =
-                want[side].iter().take(top_k).map(|e| (e.0 .1, e.0 .2)).collect();
+                wanted.iter().take(top_k).map(|e| (e.0 .1, e.0 .2)).collect();
             prop_assert_eq!(&got, &expect, "side {}", side);
-            if let Some(first) = sel.candidates[side].first() {
+            if let Some(first) = cands.first() {
                 prop_assert!(sel.grasps.contains(first));
             }
-            for (g, e) in sel.candidates[side].iter().zip(&want[side]) {
+            for (g, e) in cands.iter().zip(wanted) {
                 prop_assert!(close(g.flatness, e.1, 1e-9));
             }
         }
@@ -477,11 +475,11 @@ proptest! {
             return Ok(());
         }
         let [l, r] = ranked_oracle(&mask, &depth, radius);
-        let d2 = |a: (i64, usize, usize), b: (i64, usize, usize)| {
+        let d2 = |a: Key, b: Key| {
             a.1.abs_diff(b.1).pow(2) + a.2.abs_diff(b.2).pow(2)
         };
         // Every pair, literally.
-        let mut best: Option<(i64, (i64, usize, usize), (i64, usize, usize))> = None;
+        let mut best: Option<(i64, Key, Key)> = None;
         for a in &l {
             for b in &r {
                 let key = (a.0 .0 + b.0 .0, a.0, b.0);
