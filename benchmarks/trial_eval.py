@@ -361,6 +361,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", type=int, default=100)
     ap.add_argument("--size", type=int, nargs=2, default=(480, 640))
     ap.add_argument("--out", default="out/sim/eval", help="folder: rows.jsonl, reference/")
+    ap.add_argument("--first", type=int, default=0, help="first scene index to run")
     ap.add_argument("--summary-only", action="store_true", help="summarise the rows so far")
     ap.add_argument(
         "--legacy",
@@ -380,7 +381,7 @@ def main(argv=None) -> int:
     if not args.summary_only:
         from graspsel.io import dumps
 
-        for i in range(args.scenes):
+        for i in range(args.first, args.scenes):
             if i in rows:
                 continue
             r = run_scene(i, tuple(args.size), out / "reference", legacy=args.legacy)
