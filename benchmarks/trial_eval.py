@@ -135,21 +135,8 @@ def _legacy_reference(s, cache: Path) -> dict:
     spec = importlib.util.spec_from_file_location("_current_reference", src)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    pairs = mod.reference_pairs(s)
-    results = []
-    for pair in pairs:
-        r = _legacy_trial(s, pair)
-        r.pop("grasp_points", None)
-        results.append(r)
-    ok = [i for i, r in enumerate(results) if r["success"]]
-    best = max(ok, key=lambda i: results[i]["coverage"]) if ok else None
-    data = {
-        "legacy": True,
-        "coverage": results[best]["coverage"] if best is not None else None,
-        "best": best,
-        "pairs": pairs,
-        "trials": results,
-    }
+    data = {"legacy": True,
+            **mod.best_pair(mod.reference_pairs(s), lambda pair: _legacy_trial(s, pair))}
     cache.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data))
     return data

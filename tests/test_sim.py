@@ -267,3 +267,15 @@ def test_held_at_the_hem_the_garment_stays_clipped_without_stretching(scene):
     xf = r.extra["final_positions"]
     strain = np.linalg.norm(xf[m.edges[:, 0]] - xf[m.edges[:, 1]], axis=1) / m.edge_rest
     assert np.percentile(strain, 99) < 1.3 and strain.max() < 3.0
+
+
+def test_best_pair_keeps_the_successful_trial_with_the_most_coverage():
+    from graspsel.sim.reference import best_pair
+
+    outcomes = {1: (True, 0.4), 2: (False, 0.9), 3: (True, 0.6), 4: (True, 0.5)}
+    got = best_pair([1, 2, 3, 4], lambda p: {"success": outcomes[p][0],
+                                             "coverage": outcomes[p][1], "grasp_points": [p]})
+    assert got["best"] == 2 and got["coverage"] == 0.6 and got["pairs"] == [1, 2, 3, 4]
+    assert all("grasp_points" not in t for t in got["trials"])
+    none = best_pair([2], lambda p: {"success": False, "coverage": 0.9})
+    assert none["best"] is None and none["coverage"] is None

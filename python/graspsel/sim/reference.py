@@ -4,6 +4,7 @@ reaches there, computed once per scene and cached on disk."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -93,21 +94,28 @@ def scene_reference(
             data = json.loads(path.read_text())
             if data.get("key") == key:
                 return data
-    pairs = reference_pairs(scene)
+    data = {"key": key, **best_pair(reference_pairs(scene),
+                                    lambda pair: trial(scene, pair, **trial_kwargs).to_dict())}
+    if path is not None:
+        write_json(path, data)
+    return data
+
+
+def best_pair(pairs: list, run: Callable[[Any], dict]) -> dict:
+    """Run every reference pair through ``run(pair) -> result dict`` and keep the successful
+    trial with the largest coverage: ``{"coverage", "best", "pairs", "trials"}`` (coverage
+    and best None when no pair succeeds). The trial evaluation's legacy pass runs the old
+    trial through it too, so both passes pick their best pair by one rule."""
     results = []
     for pair in pairs:
-        r = trial(scene, pair, **trial_kwargs).to_dict()
+        r = run(pair)
         r.pop("grasp_points", None)
         results.append(r)
     ok = [i for i, r in enumerate(results) if r["success"]]
     best = max(ok, key=lambda i: results[i]["coverage"]) if ok else None
-    data = {
-        "key": key,
+    return {
         "coverage": results[best]["coverage"] if best is not None else None,
         "best": best,
         "pairs": pairs,
         "trials": results,
     }
-    if path is not None:
-        write_json(path, data)
-    return data

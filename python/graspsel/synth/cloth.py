@@ -468,6 +468,42 @@ def _contact_operators(model: ClothModel) -> tuple:
     return model._operators
 
 
+def _contact_pushes(
+    model: ClothModel,
+    q: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    x_prev: np.ndarray | None,
+    friction: tuple[float, float] | None,
+    points_of: Callable[[np.ndarray], np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The candidate pairs (i, j) of collision points ``q`` closer than the cloth thickness,
+    and each one's push on j (i takes its negative): half the penetration along the contact
+    normal, less the sliding that friction stops (see :func:`_self_collide`); None when no
+    pair touches. ``points_of(x_prev)`` gives the collision points at the substep's start."""
+    d = q[j] - q[i]
+    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+    hit = dist < model.thickness
+    if not hit.any():
+        return None
+    i, j, d, dist = i[hit], j[hit], d[hit], dist[hit]
+    normal = d / np.maximum(dist, 1e-9)[:, None]
+    depth = model.thickness - dist
+    push = (0.5 * depth)[:, None] * normal
+    if friction is not None and x_prev is not None:
+        q0 = points_of(x_prev)
+        rel = (q[j] - q0[j]) - (q[i] - q0[i])
+        tang = rel - np.einsum("ij,ij->i", rel, normal)[:, None] * normal
+        slide = np.sqrt(np.einsum("ij,ij->i", tang, tang))
+        mu_s, mu_k = friction
+        keep = np.where(
+            slide <= mu_s * depth, 1.0, np.minimum(mu_k * depth / np.maximum(slide, 1e-12), 1.0)
+        )
+        # Each side takes back half of the sliding the friction stops.
+        push = push - (0.5 * keep)[:, None] * tang
+    return i, j, push
+
+
 def _self_collide_averaged(
     model: ClothModel,
     p: np.ndarray,
@@ -481,25 +517,10 @@ def _self_collide_averaged(
     instead of a scatter per coordinate and part)."""
     points, gather = _contact_operators(model)
     q = points @ p
-    d = q[j] - q[i]
-    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-    hit = dist < model.thickness
-    if not hit.any():
+    contacts = _contact_pushes(model, q, i, j, x_prev, friction, lambda x: points @ x)
+    if contacts is None:
         return None
-    i, j, d, dist = i[hit], j[hit], d[hit], dist[hit]
-    normal = d / np.maximum(dist, 1e-9)[:, None]
-    depth = model.thickness - dist
-    push = (0.5 * depth)[:, None] * normal
-    if friction is not None and x_prev is not None:
-        q0 = points @ x_prev
-        rel = (q[j] - q0[j]) - (q[i] - q0[i])
-        tang = rel - np.einsum("ij,ij->i", rel, normal)[:, None] * normal
-        slide = np.sqrt(np.einsum("ij,ij->i", tang, tang))
-        mu_s, mu_k = friction
-        keep = np.where(
-            slide <= mu_s * depth, 1.0, np.minimum(mu_k * depth / np.maximum(slide, 1e-12), 1.0)
-        )
-        push = push - (0.5 * keep)[:, None] * tang
+    i, j, push = contacts
     n_q = len(q)
     ends = np.concatenate([j, i])
     cnt = np.bincount(ends, minlength=n_q)
@@ -551,26 +572,11 @@ def _self_collide(
     n = model.n
     tri = model.triangles
     q = collision_points(p, tri)
-    d = q[j] - q[i]
-    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-    hit = dist < model.thickness
-    if not hit.any():
+    contacts = _contact_pushes(model, q, i, j, x_prev, friction,
+                               lambda x: collision_points(x, tri))
+    if contacts is None:
         return None
-    i, j, d, dist = i[hit], j[hit], d[hit], dist[hit]
-    normal = d / np.maximum(dist, 1e-9)[:, None]
-    depth = model.thickness - dist
-    push = (0.5 * depth)[:, None] * normal
-    if friction is not None and x_prev is not None:
-        q0 = collision_points(x_prev, tri)
-        rel = (q[j] - q0[j]) - (q[i] - q0[i])
-        tang = rel - np.einsum("ij,ij->i", rel, normal)[:, None] * normal
-        slide = np.sqrt(np.einsum("ij,ij->i", tang, tang))
-        mu_s, mu_k = friction
-        keep = np.where(
-            slide <= mu_s * depth, 1.0, np.minimum(mu_k * depth / np.maximum(slide, 1e-12), 1.0)
-        )
-        # Each side takes back half of the sliding the friction stops.
-        push = push - (0.5 * keep)[:, None] * tang
+    i, j, push = contacts
     # Each collision point spreads its correction over the vertices it stands for.
     n_q = len(q)
     corr = np.empty((n_q, 3))
