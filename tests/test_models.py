@@ -35,7 +35,9 @@ def inputs(batch: int, height: int, width: int, depth_channels: int = 1):
 
 
 def test_models_registry_lists_the_three_variants():
-    assert models.list_models() == sorted(VARIANTS)
+    # The three segmentation variants and the Table V grasp-regression baseline, registered
+    # on import of graspsel.models whatever else was imported before.
+    assert models.list_models() == sorted((*VARIANTS, "grasp_regressor"))
 
 
 def test_models_create_unknown_name_lists_known_models():

@@ -1,4 +1,5 @@
-"""Segmentation models: BiFCNet and its ablation variants, built by name from one registry."""
+"""Segmentation models (BiFCNet and its ablation variants) and the Table V grasp-regression
+baseline, built by name from one registry."""
 
 from graspsel.models._registry import create, list_models, register_model
 from graspsel.models.bifcnet import (
@@ -10,6 +11,7 @@ from graspsel.models.bifcnet import (
 )
 from graspsel.models.encoders import BACKBONES, MobileNetV3Encoder, ResNetEncoder, make_encoder
 from graspsel.models.params import param_groups
+from graspsel.models.regressor import grasp_regressor  # registers it: one list on any import order
 from graspsel.models.shipping import shipping_state_dict, write_shipping_checkpoint
 
 __all__ = [
@@ -21,6 +23,7 @@ __all__ = [
     "bifcnet",
     "create",
     "deeplabv3plus_rgb",
+    "grasp_regressor",
     "list_models",
     "make_encoder",
     "param_groups",

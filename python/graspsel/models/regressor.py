@@ -1,6 +1,6 @@
 """The paper's Table V regression baseline: a ResNet that maps an RGB-D frame straight to the
 two collar grasp points and their outward directions, with no segmentation and no selection
-rule (registered as ``grasp_regressor``; ``import graspsel.models.regressor`` registers it)."""
+rule (registered as ``grasp_regressor``)."""
 
 from __future__ import annotations
 
