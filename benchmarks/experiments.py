@@ -327,31 +327,17 @@ def train_regression(out: Path, base: Path = BASE_DATA, log: Any = print) -> Pat
 
 
 def segmentation_metrics(ckpt: Path, data: Path, out: Path) -> dict[str, Any]:
-    """mIoU, PA and per-class IoU of a checkpoint on data's test split, cached per checkpoint
-    hash: every frame segmented at full size by ``Segmenter`` (as the trials and users see it)
-    into one ``graspsel.metrics.ConfusionMatrix`` (the one `graspsel eval` and training use).
-
-    Not `graspsel eval` itself: it refuses the shipped weights-only checkpoint, whose config
-    lacks the data section.
-    """
+    """mIoU, PA and per-class IoU of a checkpoint on data's test split, as `graspsel eval`
+    scores it (``graspsel.train.loop.evaluate_checkpoint``), cached per checkpoint hash."""
     from graspsel.io import write_json
 
     cache = out / "segmentation" / f"{file_sha(ckpt)}.json"
     if cache.exists():
         return json.loads(cache.read_text())
-    from graspsel.data.folder import read_frame
-    from graspsel.labels import CLASS_NAMES
-    from graspsel.metrics import ConfusionMatrix
-    from graspsel.segmenter import Segmenter
+    from graspsel.train.loop import evaluate_checkpoint
 
-    seg = Segmenter.from_checkpoint(ckpt, device="cpu")
-    names = (data / "test.txt").read_text().split()
-    cm = ConfusionMatrix(len(CLASS_NAMES))
-    for name in names:
-        sample, _ = read_frame(data, name)
-        cm.update(seg.predict(sample["rgb"], sample["depth"]), sample["label"])
-    metrics = cm.to_dict(list(CLASS_NAMES))
-    metrics.update(frames=len(names), checkpoint=str(ckpt), data=str(data))
+    metrics, _, _, frames = evaluate_checkpoint(ckpt, data, "test", device="cpu")
+    metrics.update(frames=frames, checkpoint=str(ckpt), data=str(data))
     write_json(cache, metrics)
     return metrics
 

@@ -33,54 +33,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
-    from graspsel.checkpoint import load_checkpoint
     from graspsel.io import dumps, write_json
-    from graspsel.models import create
-    from graspsel.segmenter import NormalizedModel
-    from graspsel.train.config import defaults, merge, recipe_sections
-    from graspsel.train.loop import TensorModel, build_dataset, class_names_of, evaluate
+    from graspsel.train.loop import evaluate_checkpoint
 
-    if not Path(args.data).is_dir():
-        raise FileNotFoundError(f"--data: {args.data} is not a folder")
-    ckpt = load_checkpoint(args.checkpoint)
-    config = defaults()
-    if ckpt.get("config"):
-        config = merge(config, recipe_sections(ckpt["config"]),
-                       f"the config in {args.checkpoint}")
-    model = create(ckpt["model"]["name"], **ckpt["model"]["kwargs"])
-    try:
-        model.load_state_dict(ckpt["state_dict"])
-    except RuntimeError as exc:
-        raise ValueError(f"--checkpoint: the state dict does not fit model "
-                         f"{ckpt['model']['name']!r}: {exc}") from None
-    num_classes = int(model.num_classes)
-    config["model"]["num_classes"] = num_classes
-    if args.format:
-        config["data"]["format"] = args.format
-    if getattr(model, "depth_channels", 1) == 3:
-        config["data"]["modality"] = "hha"
-    dataset = build_dataset(config, args.data, args.split, train=False)
-    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    net = TensorModel(NormalizedModel(model, ckpt["normalization"])).to(device)
-    loader = torch.utils.data.DataLoader(dataset, batch_size=1,
-                                         num_workers=config["data"]["workers"])
-    on_frame, tally = None, None
-    if args.grasps:
-        on_frame, tally = _grasp_counter(dataset, config)
-    cm = evaluate(net, loader, device, num_classes, pad_multiple=config["eval"]["pad_multiple"],
-                  rgb_fill=ckpt["normalization"]["rgb_mean"], on_frame=on_frame)
-    names = class_names_of(config, dataset)
-    scores = cm.to_dict(names)
-    if tally is not None:
-        scores["grasps"] = tally.to_dict()
+    scores, cm, names, frames = evaluate_checkpoint(
+        args.checkpoint, args.data, args.split, data_format=args.format, device=args.device,
+        grasps=args.grasps)
+    tally = scores.get("grasps")
     if args.out:
         out = Path(args.out)
         cm.save_png(out / "confusion.png", names)
         write_json(out / "metrics.json", {**scores, "checkpoint": str(args.checkpoint),
                                           "data": str(args.data), "split": args.split,
-                                          "frames": len(dataset),
+                                          "frames": frames,
                                           "confusion_matrix": cm.matrix.tolist()})
     if args.json:
         # Classes absent from both prediction and labels have IoU None, so strict JSON holds.
@@ -89,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         def pct(v: float | None) -> str:
             return "  n/a" if v is None else f"{100 * v:6.2f}"
 
-        print(f"{args.checkpoint} on {args.data} ({args.split}, {len(dataset)} frames)")
+        print(f"{args.checkpoint} on {args.data} ({args.split}, {frames} frames)")
         for name, v in scores["iou"].items():
             print(f"  IoU {name:<14} {pct(v)} %")
         print(f"  mIoU {'':<13} {pct(scores['miou'])} %")
@@ -101,27 +66,3 @@ def run(args: argparse.Namespace) -> int:
                   f"{g['grasps']} grasps within {g['radius_px']} px of a labelled outer edge")
     return 0
 
-
-def _grasp_counter(dataset, config):
-    """An ``on_frame`` callback for :func:`evaluate` that feeds a GraspTally, and the tally.
-
-    The loader runs in dataset order with batch size 1, so the i-th call is frame i.
-    """
-    from graspsel.metrics import GraspTally
-
-    if config["data"]["format"] != "folder" or config["data"]["modality"] != "depth":
-        raise ValueError("--grasps: needs a folder dataset with depth (grasps need metric depth)")
-    if config["data"]["resize"] is not None:
-        raise ValueError("--grasps: the checkpoint's config resizes frames (data.resize), so "
-                         "the frames' cameras no longer fit them")
-    tally = GraspTally()
-    counter = iter(range(len(dataset)))
-
-    def on_frame(batch, pred):
-        i = next(counter)
-        meta = dataset.meta(i)
-        depth = batch["depth"][0, 0].cpu().numpy()  # metres, 0 = hole
-        tally.update(pred[0].cpu().numpy(), batch["label"][0].cpu().numpy(), depth,
-                     dataset.camera(i), T_base_camera=meta.get("T_base_camera"))
-
-    return on_frame, tally

@@ -436,6 +436,93 @@ def evaluate(
     return cm.all_reduce()
 
 
+def evaluate_checkpoint(
+    checkpoint: str | Path,
+    data: str | Path,
+    split: str = "test",
+    *,
+    data_format: str | None = None,
+    device: str | None = None,
+    grasps: bool = False,
+) -> tuple[dict[str, Any], ConfusionMatrix, list[str], int]:
+    """Score a checkpoint on a dataset split as ``graspsel eval`` does: the checkpoint's model,
+    normalisation and recipe sections (dataset format, modality, resize), every frame at full
+    size through :func:`evaluate`.
+
+    Args:
+        checkpoint: any checkpoint ``save_checkpoint`` writes (training or shipping).
+        data: the dataset folder.
+        split: the split list to score.
+        data_format: overrides the checkpoint's ``data.format``.
+        device: torch device (default CUDA if available).
+        grasps: also count the grasps ``graspsel.select`` finds on each predicted mask and on
+            the labels (:class:`graspsel.metrics.GraspTally`, under ``scores["grasps"]``).
+
+    Returns:
+        (scores as ``ConfusionMatrix.to_dict``, the confusion matrix, class names, frames).
+    """
+    from graspsel.models import create
+    from graspsel.segmenter import NormalizedModel
+    from graspsel.train.config import defaults, merge, recipe_sections
+
+    if not Path(data).is_dir():
+        raise FileNotFoundError(f"--data: {data} is not a folder")
+    ckpt = load_checkpoint(checkpoint)
+    config = defaults()
+    if ckpt.get("config"):
+        config = merge(config, recipe_sections(ckpt["config"]), f"the config in {checkpoint}")
+    model = create(ckpt["model"]["name"], **ckpt["model"]["kwargs"])
+    try:
+        model.load_state_dict(ckpt["state_dict"])
+    except RuntimeError as exc:
+        raise ValueError(f"--checkpoint: the state dict does not fit model "
+                         f"{ckpt['model']['name']!r}: {exc}") from None
+    num_classes = int(model.num_classes)
+    config["model"]["num_classes"] = num_classes
+    if data_format:
+        config["data"]["format"] = data_format
+    if getattr(model, "depth_channels", 1) == 3:
+        config["data"]["modality"] = "hha"
+    dataset = build_dataset(config, data, split, train=False)
+    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    net = TensorModel(NormalizedModel(model, ckpt["normalization"])).to(dev)
+    loader = torch.utils.data.DataLoader(dataset, batch_size=1,
+                                         num_workers=config["data"]["workers"])
+    on_frame, tally = _grasp_counter(dataset, config) if grasps else (None, None)
+    cm = evaluate(net, loader, dev, num_classes, pad_multiple=config["eval"]["pad_multiple"],
+                  rgb_fill=ckpt["normalization"]["rgb_mean"], on_frame=on_frame)
+    names = class_names_of(config, dataset)
+    scores = cm.to_dict(names)
+    if tally is not None:
+        scores["grasps"] = tally.to_dict()
+    return scores, cm, names, len(dataset)
+
+
+def _grasp_counter(dataset: Any, config: Mapping[str, Any]) -> tuple[Callable, Any]:
+    """An ``on_frame`` callback for :func:`evaluate` that feeds a GraspTally, and the tally.
+
+    The loader runs in dataset order with batch size 1, so the i-th call is frame i.
+    """
+    from graspsel.metrics import GraspTally
+
+    if config["data"]["format"] != "folder" or config["data"]["modality"] != "depth":
+        raise ValueError("--grasps: needs a folder dataset with depth (grasps need metric depth)")
+    if config["data"]["resize"] is not None:
+        raise ValueError("--grasps: the checkpoint's config resizes frames (data.resize), so "
+                         "the frames' cameras no longer fit them")
+    tally = GraspTally()
+    counter = iter(range(len(dataset)))
+
+    def on_frame(batch: dict[str, Any], pred: Tensor) -> None:
+        i = next(counter)
+        meta = dataset.meta(i)
+        depth = batch["depth"][0, 0].cpu().numpy()  # metres, 0 = hole
+        tally.update(pred[0].cpu().numpy(), batch["label"][0].cpu().numpy(), depth,
+                     dataset.camera(i), T_base_camera=meta.get("T_base_camera"))
+
+    return on_frame, tally
+
+
 # ---------------------------------------------------------------------------- files
 
 
