@@ -362,6 +362,44 @@ def test_models_stride2_decoder_sees_both_stems():
     assert fine.shape == (1, 64, 32, 24)
 
 
+@pytest.mark.parametrize("name", VARIANTS)
+def test_models_stride1_decoder_starts_as_its_stride2_model_and_learns(name):
+    from graspsel.train.loop import load_matching
+
+    torch.manual_seed(0)
+    coarse = models.create(name, backbone="resnet18_slim", decoder_channels=32,
+                           decoder_stride=2).eval()
+    fine = models.create(name, backbone="resnet18_slim", decoder_channels=32, decoder_stride=1)
+    fresh = load_matching(fine, coarse.state_dict(), "stride-2 model")
+    assert fresh and all(k.startswith("decoder.full_") for k in fresh)
+    rgb, depth = inputs(2, 45, 38)  # odd sizes: the correction is computed at the input's size
+    fine.eval()
+    with torch.no_grad():
+        # the correction's classifier starts at zero: the grown model computes the same logits
+        assert torch.allclose(fine(rgb, depth), coarse(rgb, depth), atol=1e-6)
+    fine.train()
+    out = fine(rgb, depth)
+    assert out.shape == (2, 4, 45, 38) and torch.isfinite(out).all()
+    out.logsumexp(dim=1).mean().backward()
+    assert fine.decoder.full_classifier.weight.grad.abs().sum() > 0
+    # the correction sees the input image at full size (3 + depth channels, or 3 without depth)
+    expected = 3 if name == "deeplabv3plus_rgb" else 4
+    assert fine.decoder.full_project[0].in_channels == expected
+
+
+def test_load_matching_refuses_another_architecture():
+    from graspsel.train.loop import load_matching
+
+    small = models.bifcnet(backbone="resnet18_slim", decoder_channels=32, decoder_stride=2)
+    other = models.bifcnet(backbone="resnet18_slim", decoder_channels=16, decoder_stride=1)
+    with pytest.raises(ValueError, match="another shape: decoder"):
+        load_matching(other, small.state_dict(), "ckpt.pt")
+    # a checkpoint with layers the model lacks is refused too (stride 1 into stride 2)
+    grown = models.bifcnet(backbone="resnet18_slim", decoder_channels=32, decoder_stride=1)
+    with pytest.raises(ValueError, match=r"tensors the model lacks: decoder\.full_"):
+        load_matching(small, grown.state_dict(), "ckpt.pt")
+
+
 def test_models_light_backbone_sizes():
     counts = {
         b: n_params(models.bifcnet(backbone=b, decoder_channels=128))

@@ -308,6 +308,32 @@ def test_init_fine_tunes_from_a_float16_checkpoint(data, trained, tmp_path):
                 str(out / "last.pt")]) == 2
 
 
+def test_init_not_strict_grows_a_checkpoint_into_the_recipes_model(data, trained, tmp_path):
+    coarse = tmp_path / "stride2"
+    assert cli(["train", "--config", str(TINY), "--data", str(data), "--out", str(coarse),
+                "--epochs", "1", "model.kwargs.decoder_stride=2", "augment.grid_every=0"]) == 0
+    src = load_checkpoint(coarse / "last.pt")
+    out = tmp_path / "grown"
+    assert cli(["train", "--config", str(TINY), "--data", str(data), "--out", str(out),
+                "--init", str(coarse / "last.pt"), "--epochs", "1", "train.lr=1e-12",
+                "train.init_strict=false", "model.kwargs.decoder_stride=1",
+                "augment.grid_every=0"]) == 0
+    got = load_checkpoint(out / "last.pt")
+    assert got["model"]["kwargs"]["decoder_stride"] == 1
+    assert got["normalization"] == src["normalization"]
+    new = [k for k in got["state_dict"] if k not in src["state_dict"]]
+    assert new and all(k.startswith("decoder.full_") for k in new)
+    k = next(k for k in src["state_dict"] if k.endswith("conv1.weight"))
+    assert torch.allclose(got["state_dict"][k], src["state_dict"][k], atol=1e-6)
+    # a model that is not a grown version of the checkpoint is refused: the stride-4 run's
+    # classifier reads 32 channels, the stride-1 decoder's reads the stride-2 step's 64
+    assert cli(["train", "--config", str(TINY), "--data", str(data), "--out",
+                str(tmp_path / "bad"), "--init", str(trained / "best.pt"), "--epochs", "1",
+                "train.init_strict=false", "model.kwargs.decoder_stride=1",
+                "augment.grid_every=0"]) == 2
+    assert not (tmp_path / "bad" / "last.pt").exists()
+
+
 def test_rgb_only_model_trains_without_depth_folder(tmp_path):
     import shutil
 

@@ -40,7 +40,8 @@ class BiFCNet(nn.Module):
         fusion: ``"fcf"`` or ``"stacking"``.
         eps: the rescaling floor of the fractal processes (FCF only).
         decoder_channels: width of ASPP and the decoder's refinement (256 in DeepLab V3+).
-        decoder_stride: 4 (DeepLab V3+) or 2 (one more refinement step on the stems).
+        decoder_stride: 4 (DeepLab V3+), 2 (one more refinement step on the stems) or 1 (and a
+            full-resolution correction from the input image).
     """
 
     def __init__(
@@ -77,12 +78,13 @@ class BiFCNet(nn.Module):
             aspp_channels=decoder_channels,
             stride=decoder_stride,
             fine_in_channels=2 * channels[0],
+            full_in_channels=3 + depth_channels,
         )
 
     def forward(self, rgb: Tensor, depth: Tensor) -> Tensor:
         r = self.rgb_encoder.stem(rgb)
         d = self.depth_encoder.stem(depth)
-        fine = torch.cat([r, d], dim=1) if self.decoder.stride == 2 else None
+        fine = torch.cat([r, d], dim=1) if self.decoder.stride <= 2 else None
         fused = []
         for rgb_stage, depth_stage, fuse in zip(
             self.rgb_encoder.stages, self.depth_encoder.stages, self.fusions
@@ -93,7 +95,8 @@ class BiFCNet(nn.Module):
             r = r + f
             d = d + f
             fused.append(f)
-        return self.decoder(fused[0], fused[-1], rgb.shape[-2:], fine)
+        full = torch.cat([rgb, depth], dim=1) if self.decoder.stride == 1 else None
+        return self.decoder(fused[0], fused[-1], rgb.shape[-2:], fine, full)
 
     def load_encoder_weights(self, path: PathLike) -> None:
         """Initialise both encoders from a local torchvision ImageNet state dict.
@@ -115,7 +118,7 @@ class DeepLabV3PlusRGB(nn.Module):
         backbone: as for :class:`BiFCNet`.
         num_classes: number of output classes.
         decoder_channels: width of ASPP and the decoder's refinement.
-        decoder_stride: 4 or 2 (the stride-2 step takes the stem's output).
+        decoder_stride: 4, 2 (the stride-2 step takes the stem's output) or 1 (and the input).
     """
 
     def __init__(
@@ -140,12 +143,14 @@ class DeepLabV3PlusRGB(nn.Module):
             aspp_channels=decoder_channels,
             stride=decoder_stride,
             fine_in_channels=channels[0],
+            full_in_channels=3,
         )
 
     def forward(self, rgb: Tensor, depth: Tensor | None = None) -> Tensor:
         features = self.rgb_encoder(rgb)
-        fine = features[0] if self.decoder.stride == 2 else None
-        return self.decoder(features[1], features[-1], rgb.shape[-2:], fine)
+        fine = features[0] if self.decoder.stride <= 2 else None
+        full = rgb if self.decoder.stride == 1 else None
+        return self.decoder(features[1], features[-1], rgb.shape[-2:], fine, full)
 
     def load_encoder_weights(self, path: PathLike) -> None:
         """Initialise the encoder from a local torchvision ImageNet state dict.
@@ -192,7 +197,8 @@ def bifcnet(
         depth_channels: 1 for raw depth, 3 for HHA.
         eps: the rescaling floor of the fractal processes (``FractalProcess``).
         decoder_channels: width of ASPP and the decoder's refinement convolutions.
-        decoder_stride: 4 (DeepLab V3+) or 2 (an extra refinement on the stems' outputs).
+        decoder_stride: 4 (DeepLab V3+), 2 (an extra refinement on the stems' outputs) or 1
+            (and a full-resolution correction from the input image).
         weights_path: a local torchvision ImageNet state dict for both encoders; nothing is
             downloaded, and without it the encoders start from random weights.
     """
@@ -227,7 +233,7 @@ def stacking(
         depth_channels: 1 for raw depth, 3 for HHA.
         eps: accepted for a common keyword set and checked; stacking has no fractal process.
         decoder_channels: width of ASPP and the decoder's refinement convolutions.
-        decoder_stride: 4 or 2.
+        decoder_stride: 4, 2 or 1.
         weights_path: a local torchvision ImageNet state dict for both encoders.
     """
     if not eps > 0:
@@ -262,7 +268,7 @@ def deeplabv3plus_rgb(
         depth_channels: accepted for a common keyword set and checked (1 or 3); unused.
         eps: accepted for a common keyword set and checked; unused.
         decoder_channels: width of ASPP and the decoder's refinement convolutions.
-        decoder_stride: 4 or 2.
+        decoder_stride: 4, 2 or 1.
         weights_path: a local torchvision ImageNet state dict for the encoder.
     """
     _check_common(num_classes, depth_channels)

@@ -73,6 +73,9 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "deterministic": Key(bool, False),
         "threads": Key(int, None, nullable=True),
         "device": Key(str, None, nullable=True),
+        "init_strict": Key(bool, True,
+                           help="--init: false keeps the config's model and copies the "
+                                "checkpoint's tensors by name (new layers train from scratch)"),
         "eval_every": Key(int, 1),
         "progress": Key(bool, True),
     },

@@ -209,6 +209,35 @@ def model_section(name: str, kwargs: Mapping[str, Any]) -> dict[str, Any]:
     return section
 
 
+def load_matching(model: nn.Module, state_dict: Mapping[str, Tensor], what: str) -> list[str]:
+    """Copy ``state_dict`` into ``model`` where a tensor's name and shape match.
+
+    This is how a model grows (a stride-1 decoder started from a stride-2 checkpoint): the
+    tensors the checkpoint lacks keep their fresh initialisation and are returned. A checkpoint
+    tensor the model has no place for, or of another shape, is refused: that is another
+    architecture, and copying the rest of it would hide the mistake.
+
+    Args:
+        model: the model to fill.
+        state_dict: the checkpoint's tensors.
+        what: names the checkpoint in the error message.
+
+    Returns:
+        The names of the model's tensors that were not in ``state_dict``.
+    """
+    own = model.state_dict()
+    extra = sorted(k for k in state_dict if k not in own)
+    shapes = sorted(k for k in state_dict if k in own and own[k].shape != state_dict[k].shape)
+    if extra or shapes:
+        raise ValueError(
+            f"{what}: not a smaller version of this model (train.init_strict: false copies "
+            f"tensors into a model that only adds layers): tensors the model lacks: "
+            f"{', '.join(extra[:5]) or '-'}; tensors of another shape: "
+            f"{', '.join(shapes[:5]) or '-'}")
+    model.load_state_dict(dict(state_dict), strict=False)
+    return sorted(k for k in own if k not in state_dict)
+
+
 def param_groups(model: nn.Module, weight_decay: float) -> list[dict[str, Any]]:
     """No weight decay on norm layers and biases (graspsel.models.param_groups)."""
     from graspsel.models import param_groups as groups
@@ -591,7 +620,7 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
         raise ValueError("--init: give --resume (continue a run) or --init (start from a "
                          "checkpoint's weights), not both")
     start = load_checkpoint(init) if init is not None else None
-    if start is not None:
+    if start is not None and cfg["train"]["init_strict"]:
         cfg["model"] = model_section(start["model"]["name"], start["model"]["kwargs"])
     t, a, m = cfg["train"], cfg["augment"], cfg["model"]
     out = Path(out)
@@ -677,7 +706,12 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
         if cfg["data"]["modality"] == "none" and getattr(model, "uses_depth", True):
             raise ValueError(f"config: data.modality: 'none' gives no depth, but model "
                              f"{name!r} takes depth (use deeplabv3plus_rgb)")
-        if ckpt is not None or start is not None:
+        if start is not None and not t["init_strict"]:
+            fresh = load_matching(model, start["state_dict"], f"--init: {init}")
+            if procs.is_main:
+                _log(f"starting from the weights and normalisation of {init}; "
+                     f"{len(fresh)} tensors it lacks start fresh: {', '.join(fresh) or '-'}")
+        elif ckpt is not None or start is not None:
             # float16 weights (the shipped model) are cast to the model's float32 on copy.
             model.load_state_dict((ckpt or start)["state_dict"])
             if start is not None and procs.is_main:
