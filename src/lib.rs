@@ -7,6 +7,7 @@
 //! that fork.
 
 pub mod camera;
+pub mod cloth;
 pub mod depth;
 pub mod error;
 pub mod flatness;

@@ -7,6 +7,7 @@
 mod args;
 mod arrays;
 mod camera;
+mod cloth;
 mod functions;
 mod results;
 
@@ -51,6 +52,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<camera::PyCamera>()?;
     m.add_class::<results::PyGrasp>()?;
     m.add_class::<results::PySelection>()?;
+    m.add_class::<cloth::PyClothKernel>()?;
+    m.add_class::<cloth::PyClothClip>()?;
     m.add_function(wrap_pyfunction!(functions::select, m)?)?;
     m.add_function(wrap_pyfunction!(functions::select_report, m)?)?;
     m.add_function(wrap_pyfunction!(functions::flatness_map, m)?)?;
