@@ -245,7 +245,8 @@ def trial_timing(scenes: int, baseline: Path, size: tuple[int, int], repeats: in
                     rec[key].append(time.process_time() - t0)
                 finally:
                     mod.step = step
-                rec[f"{key}_steps"] = counts[key]
+                # A trial on the compiled kernel counts its own steps (cloth.step is not called).
+                rec[f"{key}_steps"] = r.extra.get("steps", counts[key])
                 rec[f"{key}_held"] = bool(all(r.held))
         rows.append(rec)
     assert trial_mod.cloth.step is now_step

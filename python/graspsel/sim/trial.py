@@ -67,19 +67,21 @@ MAX_SETTLE_STEPS = 180
 # Damping per step while the arms hold still at the end (air drag on a hanging garment): the
 # rest state is scored, not the swing.
 SETTLE_DAMPING = 0.1
-# Contact between cloth layers in the trial (cloth.step's options). Coulomb friction, static and
+# Contact between cloth layers in the trial (the options of cloth.Kernel.step, which always
+# averages the pushes). Coulomb friction, static and
 # kinetic, of woven cotton on cotton (measured fabric-on-fabric coefficients lie around
 # 0.3-0.6): layers resting on each other stick instead of creeping. The contact pushes are
 # averaged per vertex (a vertex stands for itself and up to ~6 triangle centroids; summing
 # their pushes overshot by that factor), and the overlap a substep starts with is removed
 # without turning into velocity (pre-stabilisation). Session 2 had none of these, and a
-# velocity damping of touching vertices instead (CONTACT_FRICTION 0.1 per substep, now 0): its
+# velocity damping of touching vertices instead (0.1 per substep, now none): its
 # garments crept at 2-5 cm/s for seconds after the arms stopped, driven by the contact pushes
 # (with self-collision off, the same garments came to rest within about 1 s).
-CONTACT_FRICTION = 0.0
 CLOTH_FRICTION: tuple[float, float] | None = (0.5, 0.4)
-CONTACT_AVERAGE = True
 PRESTABILIZE = True
+# Search cloth-cloth contacts in every substep (on the positions it predicts), not once per
+# step (see docs/synth.md, "Scoring at rest").
+DETECT_EVERY_SUBSTEP = False
 # The arms move along minimum-jerk profiles (zero velocity and acceleration at both ends of
 # each motion), as a robot's trajectory generator does; session 2 started and stopped them at
 # full speed, which set the hanging garment swinging.
@@ -586,38 +588,13 @@ def trial(
     holding = [len(c) > 0 for c in caught]
     slipped = ["", ""]
 
-    seats = x[state.hang].copy()
-    seated = np.ones(len(state.hang), dtype=bool)
-
-    # Cloth edges at each clipped vertex: the cloth pulled out of the clip shows as their
-    # stretch.
-    hang_pos = np.full(model.n, -1)
-    hang_pos[state.hang] = np.arange(len(state.hang))
-    at_clip = np.nonzero((hang_pos[model.edges] >= 0).any(axis=1))[0]
-    clip_edges = model.edges[at_clip]
-    clip_rest = model.edge_rest[at_clip]
-    clip_owner = np.where(hang_pos[clip_edges[:, 0]] >= 0, hang_pos[clip_edges[:, 0]], -1)
-    clip_owner2 = np.where(hang_pos[clip_edges[:, 1]] >= 0, hang_pos[clip_edges[:, 1]], -1)
-
-    def clip(p: np.ndarray, w: np.ndarray) -> None:
-        # A seated vertex is held sideways by the clip and from below by the bar; it leaves the
-        # clip when lifted out of it, when dragged farther than the clip's jaws reach, or when
-        # the cloth next to it is pulled out of the jaws (an edge stretched by CLIP_PULL).
-        idx = state.hang[seated]
-        s = seats[seated]
-        drag = np.linalg.norm(p[idx, :2] - s[:, :2], axis=1)
-        rise = p[idx, 2] - s[:, 2]
-        gone = (rise > CLIP_LIP) | (drag > CLIP_PULL)
-        excess = np.linalg.norm(p[clip_edges[:, 0]] - p[clip_edges[:, 1]], axis=1) - clip_rest
-        pulled = np.zeros(len(state.hang) + 1, dtype=bool)
-        hit = excess > CLIP_PULL
-        pulled[clip_owner[hit]] = True
-        pulled[clip_owner2[hit]] = True
-        gone |= pulled[:-1][seated]
-        keep = ~gone
-        p[idx[keep], :2] = s[keep, :2]
-        p[idx[keep], 2] = np.maximum(p[idx[keep], 2], s[keep, 2])
-        seated[np.nonzero(seated)[0][gone]] = False
+    # The clip (cloth.Clip): a seated vertex is held sideways by the clip and from below by the
+    # bar; it leaves the clip when lifted out of it, when dragged farther than the clip's jaws
+    # reach, or when the cloth next to it is pulled out of the jaws (an edge stretched by
+    # CLIP_PULL).
+    clip = cloth.Clip(model, state.hang, x[state.hang], CLIP_LIP, CLIP_PULL).compiled()
+    kernel = cloth.Kernel.of(model)
+    steps_run = 0
 
     caps = state.hanger.capsules
     centres = np.array([x[c].mean(axis=0) if len(c) else points[k] for k, c in enumerate(caught)])
@@ -648,26 +625,27 @@ def trial(
         tethers = cloth.make_tethers(model, anchors()) if len(pins) else None
 
     def run(offsets: np.ndarray, steps: int, damping: float = 0.02) -> None:
-        nonlocal x, v
+        nonlocal x, v, steps_run
         begin = current.copy()
         for k in range(steps):
             tau = (k + 1) / steps
             target = begin + (offsets - begin) * (motion_profile(tau) if SMOOTH_MOTION else tau)
-            x, v = cloth.step(
-                model,
+            # The compiled step (cloth.Kernel): cloth.step's arithmetic with the trial's contact
+            # model (averaged pushes, no velocity damping of touching vertices).
+            x, v = kernel.step(
                 x,
                 v,
                 pinned=pins,
                 pinned_pos=start + target[owner] if len(pins) else None,
                 capsules=caps,
-                projectors=(clip,),
+                clip=clip,
                 tethers=tethers,
                 damping=damping,
-                contact_friction=CONTACT_FRICTION,
                 friction=CLOTH_FRICTION,
-                contact_average=CONTACT_AVERAGE,
                 prestabilize=PRESTABILIZE,
+                detect_every_substep=DETECT_EVERY_SUBSTEP,
             )
+            steps_run += 1
             current[:] = target
 
     def loads(extra: float = 0.0) -> list[float]:
@@ -766,6 +744,7 @@ def trial(
     tt = np.clip(((x - bar.a) @ ab) / (ab @ ab), 0, 1)
     dist_bar = np.linalg.norm(x - (bar.a + tt[:, None] * ab), axis=1)
     on_bar = (dist_bar < bar.radius + model.thickness) & (x[:, 2] > bar.a[2])
+    seated = clip.seated
     stuck = bool(seated.any())
     off = (not stuck) and not on_bar.any()
     coverage = front_coverage(x, g)
@@ -819,5 +798,6 @@ def trial(
             "weight": weight,
             "speed_history": history,
             "seated": state.hang[seated],
+            "steps": steps_run,
         },
     )

@@ -1,5 +1,5 @@
-"""Position-based dynamics for cloth in numpy: stretch and bending constraints solved
-Gauss-Seidel by colour, self-collision through a spatial hash, and capsule colliders."""
+"""Position-based dynamics for cloth in numpy (stretch and bending constraints solved
+Gauss-Seidel by colour, self-collision, capsule colliders), and the trial's compiled step."""
 
 from __future__ import annotations
 
@@ -61,6 +61,8 @@ class ClothModel:
     _operators: tuple | None = field(default=None, repr=False, compare=False)
     # The excluded pair codes as a lookup table (see _excluded_bits).
     _excluded_table: np.ndarray | None = field(default=None, repr=False, compare=False)
+    # The compiled trial step of this model (see :class:`Kernel`), built on first use.
+    _kernel: Kernel | None = field(default=None, repr=False, compare=False)
 
     @property
     def n(self) -> int:
@@ -720,3 +722,143 @@ def step(
             v[touched] *= 1.0 - contact_friction
         x = p
     return x, v
+
+
+class Clip:
+    """The hanger's clip as a projector (``step(..., projectors=(clip,))``) and its compiled
+    twin (:meth:`compiled`, for :meth:`Kernel.step`).
+
+    A seated vertex is held sideways by the clip and from below by the bar; it leaves the clip
+    when lifted more than ``lip`` out of it, dragged more than ``pull`` sideways, or when a
+    cloth edge at it is stretched by more than ``pull`` (pulled out of the clip's jaws).
+
+    Args:
+        model: the cloth.
+        hang: (H,) clipped vertices.
+        seats: (H, 3) their seats.
+        lip: metres.
+        pull: metres.
+    """
+
+    def __init__(
+        self, model: ClothModel, hang: np.ndarray, seats: np.ndarray, lip: float, pull: float
+    ) -> None:
+        self.model = model
+        self.hang = np.asarray(hang, dtype=np.int64)
+        self.seats = np.asarray(seats, dtype=float).copy()
+        self.lip, self.pull = float(lip), float(pull)
+        self.seated = np.ones(len(self.hang), dtype=bool)
+        hang_pos = np.full(model.n, -1)
+        hang_pos[self.hang] = np.arange(len(self.hang))
+        at_clip = np.nonzero((hang_pos[model.edges] >= 0).any(axis=1))[0]
+        self.edges = model.edges[at_clip]
+        self.rest = model.edge_rest[at_clip]
+        self.owner = hang_pos[self.edges]  # -1 where an end is not clipped
+
+    def __call__(self, p: np.ndarray, w: np.ndarray) -> None:
+        idx = self.hang[self.seated]
+        s = self.seats[self.seated]
+        drag = np.linalg.norm(p[idx, :2] - s[:, :2], axis=1)
+        rise = p[idx, 2] - s[:, 2]
+        gone = (rise > self.lip) | (drag > self.pull)
+        excess = np.linalg.norm(p[self.edges[:, 0]] - p[self.edges[:, 1]], axis=1) - self.rest
+        pulled = np.zeros(len(self.hang) + 1, dtype=bool)
+        hit = excess > self.pull
+        pulled[self.owner[hit, 0]] = True  # -1 lands in the spare last slot
+        pulled[self.owner[hit, 1]] = True
+        gone |= pulled[:-1][self.seated]
+        keep = ~gone
+        p[idx[keep], :2] = s[keep, :2]
+        p[idx[keep], 2] = np.maximum(p[idx[keep], 2], s[keep, 2])
+        self.seated[np.nonzero(self.seated)[0][gone]] = False
+
+    def compiled(self):
+        """A ``graspsel._core.ClothClip`` with these seats, every vertex seated."""
+        from graspsel import _core
+
+        m = self.model
+        return _core.ClothClip(
+            self.hang, self.seats, np.ascontiguousarray(m.edges, dtype=np.int64),
+            np.ascontiguousarray(m.edge_rest, dtype=float), self.lip, self.pull, m.n,
+        )
+
+
+class Kernel:
+    """The trial's cloth step compiled (``graspsel._core.ClothKernel``, src/cloth.rs): the
+    arithmetic of :func:`step` with ``contact_average=True`` and ``contact_friction=0`` (the
+    trial's contact model), not bit for bit (sums run in another order), a few times faster.
+    The scenes keep :func:`step`, so every dataset regenerates byte for byte.
+
+    Args:
+        model: the cloth.
+    """
+
+    def __init__(self, model: ClothModel) -> None:
+        from graspsel import _core
+
+        def i64(a):
+            return np.ascontiguousarray(a, dtype=np.int64)
+
+        def f64(a):
+            return np.ascontiguousarray(a, dtype=float)
+
+        def cons(c):
+            i, j, rest, k = c
+            return i64(i), i64(j), f64(rest), f64(k)
+
+        self.model = model
+        self._k = _core.ClothKernel(
+            i64(model.triangles), f64(model.inv_mass), [cons(c) for c in model.colours],
+            cons(model.bending), i64(model.exclude), float(model.thickness),
+        )
+
+    @classmethod
+    def of(cls, model: ClothModel) -> Kernel:
+        """The model's kernel, built once."""
+        if model._kernel is None:
+            model._kernel = cls(model)
+        return model._kernel
+
+    def contacts(self, x: np.ndarray, radius: float) -> np.ndarray:
+        """(K, 2) candidate pairs of collision points of ``x`` within ``radius``."""
+        return self._k.contacts(np.ascontiguousarray(x, dtype=float), float(radius))
+
+    def step(
+        self,
+        x: np.ndarray,
+        v: np.ndarray,
+        *,
+        dt: float = 1.0 / 60.0,
+        substeps: int = 5,
+        iterations: int = 2,
+        pinned: np.ndarray | None = None,
+        pinned_pos: np.ndarray | None = None,
+        capsules: Sequence[Capsule] = (),
+        tethers: Tethers | None = None,
+        clip=None,
+        damping: float = 0.02,
+        friction: tuple[float, float] | None = None,
+        prestabilize: bool = False,
+        detect_every_substep: bool = False,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Advance the cloth one time step; the arguments are :func:`step`'s, and ``clip`` a
+        :meth:`Clip.compiled` (its ``seated`` changes in place).
+
+        Args:
+            detect_every_substep: search cloth-cloth contacts at the start of every substep
+                (on the positions it predicts) instead of once per step.
+        """
+        if tethers is not None and tethers.table is None:
+            raise ValueError("tethers: the kernel needs the table form (make_tethers)")
+        pins = np.zeros(0, dtype=np.int64) if pinned is None else np.asarray(pinned, np.int64)
+        pos = np.zeros((len(pins), 3)) if pinned_pos is None else pinned_pos
+        caps = np.array([[*c.a, *c.b, c.radius] for c in capsules], dtype=float).reshape(-1, 7)
+        return self._k.step(
+            np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(v, dtype=float),
+            pinned=pins, pinned_pos=np.ascontiguousarray(pos, dtype=float), capsules=caps,
+            tether_anchors=None if tethers is None else tethers.anchors,
+            tether_table=None if tethers is None else tethers.table,
+            clip=clip, dt=dt, substeps=substeps, iterations=iterations, damping=damping,
+            friction=friction, prestabilize=prestabilize,
+            detect_every_substep=detect_every_substep,
+        )
