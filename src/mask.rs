@@ -22,12 +22,16 @@ pub struct Collar {
     /// (row, column) of every outer pixel, in row-major order. Per-pixel results of the later
     /// steps are lists aligned with this one.
     pub outer: Pooled<(u32, u32)>,
-    /// The columns that hold inner pixels, increasing.
-    pub inner_cols: Pooled<u32>,
-    /// Column `inner_cols[j]` holds inner pixels at rows
-    /// `inner_rows[inner_start[j]..inner_start[j + 1]]`, increasing.
-    pub inner_start: Pooled<u32>,
-    pub inner_rows: Pooled<u32>,
+    /// The inner pixels that have a 4-neighbour that is not inner (its *edge* pixels), by
+    /// column: the nearest inner pixel of any other pixel is one of them, since an inner
+    /// pixel whose 4 neighbours are all inner has a neighbour one step towards any other pixel
+    /// p that is strictly nearer to p. A band of inner pixels keeps only its two edges.
+    /// The columns that hold edge pixels, increasing.
+    pub edge_cols: Pooled<u32>,
+    /// Column `edge_cols[j]` holds edge pixels at rows
+    /// `edge_rows[edge_start[j]..edge_start[j + 1]]`, increasing.
+    pub edge_start: Pooled<u32>,
+    pub edge_rows: Pooled<u32>,
     pub n_outer: usize,
     pub n_inner: usize,
     /// Runs of `outer` that share a row, by row.
@@ -38,6 +42,37 @@ pub struct Collar {
 
 /// Pixels tested at once by the pass over the image.
 const CHUNK: usize = 32;
+
+/// Per byte value: its number of set bits and the sum of their positions.
+const BYTE_BITS: [(u8, u8); 256] = {
+    let mut t = [(0u8, 0u8); 256];
+    let mut v = 0;
+    while v < 256 {
+        let mut j = 0;
+        while j < 8 {
+            if v >> j & 1 == 1 {
+                t[v].0 += 1;
+                t[v].1 += j as u8;
+            }
+            j += 1;
+        }
+        v += 1;
+    }
+    t
+};
+
+/// The number of set bits of `w` and the sum of their positions, a byte at a time (the
+/// baseline x86-64 target has no popcount instruction).
+#[inline]
+fn bits_and_positions(w: u32) -> (usize, u64) {
+    let (mut n, mut sum) = (0usize, 0u64);
+    for b in 0..4 {
+        let (count, positions) = BYTE_BITS[(w >> (8 * b) & 0xff) as usize];
+        n += usize::from(count);
+        sum += u64::from(positions) + 8 * b as u64 * u64::from(count);
+    }
+    (n, sum)
+}
 
 /// Bit j set where `chunk[j]` is `outer`, and where it is `inner` (`chunk` holds at most
 /// [`CHUNK`] pixels). Written as a fixed-length loop of compares, which the compiler turns
@@ -70,8 +105,13 @@ impl Collar {
         let is_collar = |v: &T| *v == outer || *v == inner;
         let mut outer_px: Pooled<(u32, u32)> = Pooled::new();
         let mut rows = Pooled::new();
-        // Inner pixels in row-major order first; regrouped by column below.
-        let mut inner_px: Pooled<(u32, u32)> = Pooled::new();
+        // The inner pixels as a bitmap (bit j of word `r * per_row + k` is pixel (r, 32k + j),
+        // rows padded to whole words) and the indices of its non-zero words, increasing.
+        // Zeroing it costs one store per 32 pixels, far below the pass that reads them.
+        let per_row = w.div_ceil(CHUNK);
+        let mut bits: Pooled<u32> = Pooled::filled(h * per_row, 0);
+        let mut words: Pooled<usize> = Pooled::new();
+        let mut n_inner = 0usize;
         // u64 sums are exact for any image that fits in memory, so the centre is exact too.
         let (mut sum_u, mut sum_v) = (0u64, 0u64);
         // The only pass over the whole image, in chunks of CHUNK pixels: a chunk is first
@@ -79,21 +119,23 @@ impl Collar {
         // collar pixels are turned into bit masks, whose set bits are the pixels.
         for (r, row) in mask.rows().into_iter().enumerate() {
             let row_start = outer_px.len();
-            let n_before = outer_px.len() + inner_px.len();
+            let mut n_row_inner = 0usize;
             let mut sum_c = 0u64;
             let mut take = |c0: usize, (mut o, mut i): (u32, u32)| {
                 i &= !o; // a label equal to both is outer
+                if i != 0 {
+                    let word = r * per_row + c0 / CHUNK;
+                    bits[word] = i;
+                    words.push(word);
+                    let (n, positions) = bits_and_positions(i);
+                    n_row_inner += n;
+                    sum_c += (c0 * n) as u64 + positions;
+                }
                 while o != 0 {
                     let c = c0 + o.trailing_zeros() as usize;
                     outer_px.push((r as u32, c as u32));
                     sum_c += c as u64;
                     o &= o - 1;
-                }
-                while i != 0 {
-                    let c = c0 + i.trailing_zeros() as usize;
-                    inner_px.push((r as u32, c as u32));
-                    sum_c += c as u64;
-                    i &= i - 1;
                 }
             };
             match row.as_slice() {
@@ -118,47 +160,69 @@ impl Collar {
                     }
                 }
             }
-            let found = outer_px.len() + inner_px.len() - n_before;
+            let found = outer_px.len() - row_start + n_row_inner;
+            n_inner += n_row_inner;
             sum_u += sum_c;
             sum_v += (r * found) as u64;
             if outer_px.len() > row_start {
                 rows.push((r, row_start..outer_px.len()));
             }
         }
-        let (n_outer, n_inner) = (outer_px.len(), inner_px.len());
+        let n_outer = outer_px.len();
         let n = (n_outer + n_inner) as f64;
         let centre = (n_outer + n_inner > 0).then(|| (sum_u as f64 / n, sum_v as f64 / n));
+        // The edge pixels, row-major: inner pixels with a 4-neighbour that is not inner
+        // (neighbours outside the image count as not inner), found word by word.
+        let mut edge_px: Pooled<(u32, u32)> = Pooled::new();
+        for &i in words.iter() {
+            let (r, k) = (i / per_row, i % per_row);
+            let word = bits[i];
+            let up = if r > 0 { bits[i - per_row] } else { 0 };
+            let down = if r + 1 < h { bits[i + per_row] } else { 0 };
+            let left = (word << 1) | if k > 0 { bits[i - 1] >> 31 } else { 0 };
+            let right = (word >> 1)
+                | if k + 1 < per_row {
+                    bits[i + 1] << 31
+                } else {
+                    0
+                };
+            let mut e = word & !(up & down & left & right);
+            while e != 0 {
+                edge_px.push((r as u32, (k * CHUNK) as u32 + e.trailing_zeros()));
+                e &= e - 1;
+            }
+        }
         // Counting sort by column keeps each column's rows increasing.
         let mut slot: Pooled<u32> = Pooled::filled(w, 0);
-        for &(_, c) in inner_px.iter() {
+        for &(_, c) in edge_px.iter() {
             slot[c as usize] += 1;
         }
-        let mut inner_cols = Pooled::new();
-        let mut inner_start = Pooled::new();
+        let mut edge_cols = Pooled::new();
+        let mut edge_start = Pooled::new();
         let mut offset = 0u32;
         for (c, s) in slot.iter_mut().enumerate() {
             let k = *s;
             if k > 0 {
-                inner_cols.push(c as u32);
-                inner_start.push(offset);
+                edge_cols.push(c as u32);
+                edge_start.push(offset);
                 *s = offset;
                 offset += k;
             }
         }
-        inner_start.push(offset);
-        let mut inner_rows = Pooled::filled(n_inner, 0u32);
-        for &(r, c) in inner_px.iter() {
+        edge_start.push(offset);
+        let mut edge_rows = Pooled::filled(edge_px.len(), 0u32);
+        for &(r, c) in edge_px.iter() {
             let s = &mut slot[c as usize];
-            inner_rows[*s as usize] = r;
+            edge_rows[*s as usize] = r;
             *s += 1;
         }
         Ok(Collar {
             shape: (h, w),
             rows,
             outer: outer_px,
-            inner_cols,
-            inner_start,
-            inner_rows,
+            edge_cols,
+            edge_start,
+            edge_rows,
             n_outer,
             n_inner,
             centre,
@@ -183,31 +247,46 @@ mod tests {
     use super::*;
     use ndarray::{s, Array2};
 
-    /// Outer pixels (row, column) row-major, inner pixels (column, row) by column.
+    /// Outer pixels (row, column) row-major, edge inner pixels (column, row) by column.
     type Lists = (Vec<(u32, u32)>, Vec<(u32, u32)>);
 
-    /// The lists read pixel by pixel, as the spec states them.
+    /// The lists read pixel by pixel, as the spec states them: an inner pixel is an edge
+    /// pixel when one of its 4 neighbours is outside the image or not inner.
     fn literal(m: &Array2<u8>) -> Lists {
+        let (h, w) = m.dim();
+        let inner_at = |r: usize, c: usize, dr: isize, dc: isize| {
+            let (rr, cc) = (r as isize + dr, c as isize + dc);
+            rr >= 0
+                && cc >= 0
+                && (rr as usize) < h
+                && (cc as usize) < w
+                && m[[rr as usize, cc as usize]] == 2
+        };
         let mut outer = Vec::new();
-        let mut inner = Vec::new();
+        let mut edge = Vec::new();
         for ((r, c), &v) in m.indexed_iter() {
             match v {
                 1 => outer.push((r as u32, c as u32)),
-                2 => inner.push((c as u32, r as u32)),
+                2 if ![(-1, 0), (1, 0), (0, -1), (0, 1)]
+                    .iter()
+                    .all(|&(dr, dc)| inner_at(r, c, dr, dc)) =>
+                {
+                    edge.push((c as u32, r as u32))
+                }
                 _ => {}
             }
         }
-        inner.sort();
-        (outer, inner)
+        edge.sort();
+        (outer, edge)
     }
 
     fn lists(collar: &Collar) -> Lists {
-        let mut inner = Vec::new();
-        for (j, &c) in collar.inner_cols.iter().enumerate() {
-            let span = collar.inner_start[j] as usize..collar.inner_start[j + 1] as usize;
-            inner.extend(collar.inner_rows[span].iter().map(|&r| (c, r)));
+        let mut edge = Vec::new();
+        for (j, &c) in collar.edge_cols.iter().enumerate() {
+            let span = collar.edge_start[j] as usize..collar.edge_start[j + 1] as usize;
+            edge.extend(collar.edge_rows[span].iter().map(|&r| (c, r)));
         }
-        (collar.outer.to_vec(), inner)
+        (collar.outer.to_vec(), edge)
     }
 
     #[test]
@@ -219,7 +298,14 @@ mod tests {
                 state ^= state << 13;
                 state ^= state >> 7;
                 state ^= state << 17;
-                [0u8, 1, 2, 3, 0, 0, 0, 0][(state % 8) as usize]
+                // Odd trials are mostly inner, so that interior pixels (not edge) are common,
+                // also across the 32-pixel words.
+                let labels = if trial % 2 == 0 {
+                    [0u8, 1, 2, 3, 0, 0, 0, 0]
+                } else {
+                    [2u8, 2, 2, 2, 2, 2, 1, 0]
+                };
+                labels[(state % 8) as usize]
             });
             let views = [
                 m.view(),
@@ -231,6 +317,8 @@ mod tests {
                 let owned = view.to_owned();
                 let collar = Collar::from_labels(view, 1, 2).unwrap();
                 assert_eq!(lists(&collar), literal(&owned), "trial {trial}, {h}x{w}");
+                let count = |label| owned.iter().filter(|&&v| v == label).count();
+                assert_eq!((collar.n_outer, collar.n_inner), (count(1), count(2)));
                 let n = collar.n_outer + collar.n_inner;
                 let (su, sv) = owned
                     .indexed_iter()

@@ -50,20 +50,22 @@ pub const FIRST_REACH: i64 = 32;
 /// Side of a coarse-grid cell, in pixels.
 const CELL: usize = 16;
 
-/// No row: the column has no inner pixel on that side.
-const NONE: u32 = u32::MAX;
+/// Rows that stand for "none": the column has no edge pixel on that side. Rows are below
+/// 2^30, so a distance to these is above every real distance, and no test is needed.
+const NONE_ABOVE: i32 = -(1 << 30) - 1;
+const NONE_BELOW: i32 = i32::MAX;
 
-/// A column's cursor: its nearest inner rows above (< r) and at or below (≥ r) the current
-/// row, and the index of the latter in `Collar::inner_rows`; kept together so that a look-up
+/// A column's cursor: its nearest edge rows above (< r) and at or below (≥ r) the current
+/// row, and the index of the latter in `Collar::edge_rows`; kept together so that a look-up
 /// that does not move the cursor touches one cache line.
 #[derive(Clone, Copy)]
 struct Cursor {
-    above: u32,
-    below: u32,
+    above: i32,
+    below: i32,
     next: u32,
 }
 
-/// The inner pixels by column, with one cursor per column that only moves down.
+/// The edge pixels by column, with one cursor per column that only moves down.
 struct Columns<'a> {
     cols: &'a [u32],
     start: &'a [u32],
@@ -73,51 +75,47 @@ struct Columns<'a> {
 
 impl<'a> Columns<'a> {
     fn new(collar: &'a Collar) -> Self {
-        let n = collar.inner_cols.len();
-        let cursor = collar.inner_start[..n]
+        let n = collar.edge_cols.len();
+        let cursor = collar.edge_start[..n]
             .iter()
             .map(|&p| Cursor {
-                above: NONE,
-                below: collar.inner_rows[p as usize],
+                above: NONE_ABOVE,
+                below: collar.edge_rows[p as usize] as i32,
                 next: p,
             })
             .collect();
         Columns {
-            cols: &collar.inner_cols,
-            start: &collar.inner_start,
-            rows: &collar.inner_rows,
+            cols: &collar.edge_cols,
+            start: &collar.edge_start,
+            rows: &collar.edge_rows,
             cursor,
         }
     }
 
-    /// The vertical distance g from row `r` to the nearest inner pixel of column `j`, and
+    /// The vertical distance g from row `r` to the nearest edge pixel of column `j`, and
     /// that pixel's row (the upper one on a tie). `r` must not decrease between calls.
     #[inline]
     fn at(&mut self, j: usize, r: u32) -> (i64, i64) {
         let cur = &mut self.cursor[j];
+        let r = r as i32;
         if cur.below < r {
-            // Move down: `below` is NONE (u32::MAX) only past the column's last pixel.
+            // Move down: `below` is NONE_BELOW only past the column's last pixel.
             let hi = self.start[j + 1] as usize;
             let mut p = cur.next as usize;
-            while p < hi && self.rows[p] < r {
+            while p < hi && (self.rows[p] as i32) < r {
                 p += 1;
             }
-            cur.above = self.rows[p - 1];
-            cur.below = if p < hi { self.rows[p] } else { NONE };
+            cur.above = self.rows[p - 1] as i32;
+            cur.below = if p < hi {
+                self.rows[p] as i32
+            } else {
+                NONE_BELOW
+            };
             cur.next = p as u32;
         }
+        // Every column holds an edge pixel, so at least one of the two is real.
         let r = i64::from(r);
-        // Every column holds an inner pixel, so at least one of the two is finite.
-        let below = if cur.below == NONE {
-            i64::MAX
-        } else {
-            i64::from(cur.below) - r
-        };
-        let above = if cur.above == NONE {
-            i64::MAX
-        } else {
-            r - i64::from(cur.above)
-        };
+        let (above, below) = (r - i64::from(cur.above), i64::from(cur.below) - r);
         if above <= below {
             (above, r - above)
         } else {
@@ -139,9 +137,9 @@ impl Grid {
         let (h, w) = collar.shape;
         let (gh, gw) = (h.div_ceil(CELL), w.div_ceil(CELL));
         let mut near = Pooled::filled(gh * gw, None);
-        for (j, &c) in collar.inner_cols.iter().enumerate() {
-            let span = collar.inner_start[j] as usize..collar.inner_start[j + 1] as usize;
-            for &r in &collar.inner_rows[span] {
+        for (j, &c) in collar.edge_cols.iter().enumerate() {
+            let span = collar.edge_start[j] as usize..collar.edge_start[j + 1] as usize;
+            for &r in &collar.edge_rows[span] {
                 near[(r as usize / CELL) * gw + c as usize / CELL].get_or_insert((r, c));
             }
         }
@@ -232,7 +230,8 @@ impl Scratch {
         // favours b, so only a smaller d², or an equal one with a smaller row, does.
         let beats = |x: i64, b: usize, a: usize| {
             let (db, da) = (d2(x, b), d2(x, a));
-            db < da || (db == da && sites[b].row < sites[a].row)
+            // Without short-circuits: one unpredictable branch (the caller's) instead of two.
+            (db < da) | ((db == da) & (sites[b].row < sites[a].row))
         };
         // First x at which site b (right of a) beats site a.
         let start = |a: usize, b: usize| {
@@ -289,6 +288,13 @@ impl Scratch {
 /// A pending outer pixel: index into `collar.outer`, column, squared reach and reach (its
 /// integer square root).
 type Query = (usize, i64, i64, i64);
+
+/// `if c { a } else { b }` as a bit mask, so that it compiles without a branch.
+#[inline]
+fn select(c: bool, a: i64, b: i64) -> i64 {
+    let m = -i64::from(c);
+    (a & m) | (b & !m)
+}
 
 fn isqrt(v: i64) -> i64 {
     let mut s = (v as f64).sqrt() as i64;
@@ -354,9 +360,13 @@ fn settle_row(
         work.envelope_sites += scratch.sites.len() as u64;
         let (x0, x_end) = (group[0].1, group[group.len() - 1].1 + 1);
         scratch.envelope(x0, x_end);
+        // A sentinel end, so that the segment of each query (usually the previous one's or
+        // the next) is found with one branch-free step and a loop that is rarely entered.
+        scratch.t.push(i64::MAX);
         let mut seg = 0;
         for &(k, x, r2, _) in group {
-            while seg + 1 < scratch.t.len() && scratch.t[seg + 1] <= x {
+            seg += usize::from(scratch.t[seg + 1] <= x);
+            while scratch.t[seg + 1] <= x {
                 seg += 1;
             }
             let site = scratch.sites[scratch.s[seg]];
@@ -406,20 +416,34 @@ pub fn outward_offsets(collar: &Collar, work: &mut Work) -> Option<Pooled<Offset
             while a < above.end && i64::from(collar.outer[a].1) < x - 1 {
                 a += 1;
             }
-            let (mut r2, mut reach) = (i64::MAX, 0);
-            let mut b = a;
-            while b < above.end && i64::from(collar.outer[b].1) <= x + 1 {
-                let o = out[b];
-                let dc = (x - i64::from(collar.outer[b].1) + i64::from(o.du)).abs();
-                let dr = (i64::from(o.dv) + 1).abs();
-                if dc * dc + dr * dr < r2 {
-                    r2 = dc * dc + dr * dr;
-                    // √(a² + b²) ≤ a + b/2 for b ≤ a: a reach at least the distance without
-                    // a square root, at most 6 % wider.
-                    reach = dc.max(dr) + (dc.min(dr) + 1) / 2;
+            // The pixels above at columns x − 1 ..= x + 1 are among outer[a..a + 3]. Which of
+            // them is nearest is unpredictable, so the minimum is taken without branches (the
+            // first of equals, as a scan would).
+            let (mut r2, mut dc, mut dr) = (i64::MAX, 0, 0);
+            if a < above.end {
+                for j in 0..3 {
+                    let b = (a + j).min(above.end - 1);
+                    let xb = i64::from(collar.outer[b].1);
+                    let o = out[b];
+                    let c = (x - xb + i64::from(o.du)).abs();
+                    let d = (i64::from(o.dv) + 1).abs();
+                    let there = (a + j < above.end) & (xb <= x + 1);
+                    let d2 = select(there, c * c + d * d, i64::MAX);
+                    let nearer = d2 < r2;
+                    (r2, dc, dr) = (
+                        select(nearer, d2, r2),
+                        select(nearer, c, dc),
+                        select(nearer, d, dr),
+                    );
                 }
-                b += 1;
             }
+            // √(a² + b²) ≤ a + b/2 for b ≤ a: a reach at least the distance without a square
+            // root, at most 6 % wider.
+            let mut reach = if r2 == i64::MAX {
+                0
+            } else {
+                dc.max(dr) + (dc.min(dr) + 1) / 2
+            };
             if r2 == i64::MAX {
                 // Nothing above: the grid's bound once it exists (exact in one try), else
                 // the first reach, which settles the top edge of a collar band.

@@ -229,12 +229,19 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
                 stats.candidates += 1;
                 // round() for F ≥ 0 without a libm call: x + 0.5 is exact for x < 2^52, and
                 // F ≤ 1.
-                let key = (fv / FLATNESS_RESOLUTION + 0.5) as i64;
+                let key = |fv: f64| (fv / FLATNESS_RESOLUTION + 0.5) as i64;
                 let list = &mut ranked[side];
                 match list.first_mut() {
-                    _ if keep_all => list.push((key, k, fv)),
-                    None => list.push((key, k, fv)),
-                    Some(b) if key < b.0 => *b = (key, k, fv),
+                    _ if keep_all => list.push((key(fv), k, fv)),
+                    None => list.push((key(fv), k, fv)),
+                    // The key grows with F, so F ≥ the best's F cannot give a smaller key: the
+                    // division is only done for the few pixels flatter than the best so far.
+                    Some(b) if fv < b.2 => {
+                        let kf = key(fv);
+                        if kf < b.0 {
+                            *b = (kf, k, fv);
+                        }
+                    }
                     Some(_) => {}
                 }
             },
