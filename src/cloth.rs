@@ -201,21 +201,11 @@ pub struct StepOptions {
     pub prestabilize: bool,
     /// Search cloth-cloth contacts in every substep instead of once per step.
     pub detect_every_substep: bool,
-    /// Project the contacts (without friction) after every stretch sweep but the last too,
-    /// so that the sweeps and the contacts converge together; friction and the last contact
-    /// projection follow the bending and the tethers as always.
-    pub contacts_in_sweeps: bool,
-    /// Push touching layers apart along the cloth's normal (see `Model::self_collide`)
-    /// instead of along the line between the two collision points.
-    pub surface_normals: bool,
     /// Split each contact's correction between its two points by their inverse masses (as
     /// every other PBD constraint is) instead of half and half (see `Model::self_collide`).
     pub mass_weighted_contacts: bool,
     /// Resolve cloth-cloth contact at all.
     pub self_collision: bool,
-    /// Friction's bound counts the overlap the pre-stabilisation removed from the contact at
-    /// the substep's start as well (see `Model::self_collide`).
-    pub friction_counts_prestab: bool,
 }
 
 impl Default for StepOptions {
@@ -228,11 +218,8 @@ impl Default for StepOptions {
             friction: None,
             prestabilize: false,
             detect_every_substep: false,
-            contacts_in_sweeps: false,
-            surface_normals: false,
             mass_weighted_contacts: false,
             self_collision: true,
-            friction_counts_prestab: false,
         }
     }
 }
@@ -300,35 +287,6 @@ impl Model {
         }
     }
 
-    /// Unit surface normals at the collision points: area-weighted vertex normals, then the
-    /// triangles' normals (zero where degenerate).
-    fn point_normals(&self, x: &[Vec3], out: &mut Vec<Vec3>) {
-        let n = x.len();
-        out.clear();
-        out.resize(n + self.triangles.len(), [0.0; 3]);
-        for (k, t) in self.triangles.iter().enumerate() {
-            let e1 = sub(x[t[1]], x[t[0]]);
-            let e2 = sub(x[t[2]], x[t[0]]);
-            let c = [
-                e1[1] * e2[2] - e1[2] * e2[1],
-                e1[2] * e2[0] - e1[0] * e2[2],
-                e1[0] * e2[1] - e1[1] * e2[0],
-            ];
-            for &v in t {
-                out[v] = add(out[v], c);
-            }
-            out[n + k] = c;
-        }
-        for q in out.iter_mut() {
-            let l = norm(*q);
-            *q = if l > 0.0 {
-                scale(*q, 1.0 / l)
-            } else {
-                [0.0; 3]
-            };
-        }
-    }
-
     fn excluded(&self, code: u64) -> bool {
         self.exclude.binary_search(&code).is_ok()
     }
@@ -389,8 +347,6 @@ impl Model {
                     .collect();
                 pairs = self.contacts(&pred, search);
             }
-            scratch.pre_depth.clear();
-            scratch.pre_depth.resize(pairs.len(), 0.0);
             if opts.prestabilize && !pairs.is_empty() {
                 self.self_collide(
                     x,
@@ -398,9 +354,7 @@ impl Model {
                     &pairs,
                     None,
                     None,
-                    opts.surface_normals,
                     opts.mass_weighted_contacts,
-                    Depths::Record,
                     &mut scratch,
                 );
             }
@@ -414,21 +368,8 @@ impl Model {
             for (m, &k) in pinned.iter().enumerate() {
                 p[k] = add(start[m], scale(sub(pinned_pos[m], start[m]), f));
             }
-            for it in 0..opts.iterations {
+            for _ in 0..opts.iterations {
                 self.project_distance(&mut p, &w);
-                if opts.contacts_in_sweeps && it + 1 < opts.iterations && !pairs.is_empty() {
-                    self.self_collide(
-                        &mut p,
-                        &w,
-                        &pairs,
-                        None,
-                        None,
-                        opts.surface_normals,
-                        opts.mass_weighted_contacts,
-                        Depths::Ignore,
-                        &mut scratch,
-                    );
-                }
             }
             self.project_bending(&mut p, &w, &mut scratch);
             if let Some(t) = tethers {
@@ -441,13 +382,7 @@ impl Model {
                     &pairs,
                     Some(x.as_slice()),
                     opts.friction,
-                    opts.surface_normals,
                     opts.mass_weighted_contacts,
-                    if opts.friction_counts_prestab {
-                        Depths::Add
-                    } else {
-                        Depths::Ignore
-                    },
                     &mut scratch,
                 );
             }
@@ -517,9 +452,9 @@ impl Model {
             sc.count[i] += 1;
             sc.count[j] += 1;
         }
-        for k in 0..n {
-            if sc.count[k] > 0 {
-                p[k] = add(p[k], scale(sc.corr[k], 1.0 / sc.count[k] as f64));
+        for ((q, c), &k) in p.iter_mut().zip(&sc.corr).zip(&sc.count) {
+            if k > 0 {
+                *q = add(*q, scale(*c, 1.0 / k as f64));
             }
         }
     }
@@ -528,26 +463,11 @@ impl Model {
     /// collision points it stands for, with position-based Coulomb friction when `x_prev`
     /// (the substep's start) and `friction` are given.
     ///
-    /// With `surface_normals`, a pair of points on two layers is pushed along the layers'
-    /// normal (the sum of the two points' unit surface normals, each turned towards the other
-    /// point), by the same depth, and friction acts in the plane of the cloth: the line between
-    /// two collision points of a lattice tilts up to ~50° off the cloth's normal, so pushes
-    /// along it move resting layers sideways. Pairs whose line lies more than 45° off that
-    /// normal (side by side in one layer, at a fold's crease) keep the line.
-    ///
     /// With `mass_weighted`, each point takes the share w / (w_i + w_j) of the correction
     /// (its inverse mass: the vertex's, or the mean of a centroid's three vertices'), as every
     /// other PBD constraint does; otherwise half. Half and half leaves a free layer pressed
     /// against cloth held in the jaws (inverse mass 0) with half its overlap and half its
     /// friction after every pass.
-    ///
-    /// `depths`: the pre-stabilisation pass records each pair's overlap (`Record`); the
-    /// main pass may add it to the overlap that bounds friction (`Add`). Coulomb's bound is µ
-    /// times the normal impulse, and in position-based friction the overlap a contact removes
-    /// stands for it (Macklin et al. 2014); with pre-stabilisation the overlap a substep starts
-    /// with is removed before the main pass, so without `Add` friction never sees that part of
-    /// the normal force, and layers pressed together by the cloth's own tension slide at a
-    /// fraction of the friction they would have.
     #[allow(clippy::too_many_arguments)]
     fn self_collide(
         &self,
@@ -556,16 +476,11 @@ impl Model {
         pairs: &[(usize, usize)],
         x_prev: Option<&[Vec3]>,
         friction: Option<(f64, f64)>,
-        surface_normals: bool,
         mass_weighted: bool,
-        depths: Depths,
         sc: &mut Scratch,
     ) {
         let n = p.len();
         self.collision_points(p, &mut sc.q);
-        if surface_normals {
-            self.point_normals(p, &mut sc.normals);
-        }
         if mass_weighted {
             sc.mobility.clear();
             sc.mobility.extend_from_slice(w);
@@ -587,36 +502,15 @@ impl Model {
         sc.count.resize(n_q, 0);
         let t = self.thickness;
         let mut any = false;
-        for (k, &(i, j)) in pairs.iter().enumerate() {
+        for &(i, j) in pairs {
             let d = sub(sc.q[j], sc.q[i]);
             let dist = norm(d);
             if dist >= t {
                 continue;
             }
             any = true;
-            let mut normal = scale(d, 1.0 / dist.max(1e-9));
-            if surface_normals {
-                let (ni, nj) = (sc.normals[i], sc.normals[j]);
-                let si = if dot(d, ni) >= 0.0 { 1.0 } else { -1.0 };
-                let sj = if dot(d, nj) >= 0.0 { 1.0 } else { -1.0 };
-                let nc = add(scale(ni, si), scale(nj, sj));
-                let l = norm(nc);
-                if l > 1e-6 {
-                    let nc = scale(nc, 1.0 / l);
-                    if dot(nc, normal) >= STACKED_COS {
-                        normal = nc;
-                    }
-                }
-            }
+            let normal = scale(d, 1.0 / dist.max(1e-9));
             let depth = t - dist;
-            if depths == Depths::Record {
-                sc.pre_depth[k] = depth;
-            }
-            let bound = if depths == Depths::Add {
-                depth + sc.pre_depth[k]
-            } else {
-                depth
-            };
             let (share_i, share_j) = if mass_weighted {
                 let (wi, wj) = (sc.mobility[i], sc.mobility[j]);
                 if wi + wj <= 0.0 {
@@ -632,10 +526,10 @@ impl Model {
                 let rel = sub(sub(sc.q[j], sc.q0[j]), sub(sc.q[i], sc.q0[i]));
                 let tang = sub(rel, scale(normal, dot(rel, normal)));
                 let slide = norm(tang);
-                let keep = if slide <= mu_s * bound {
+                let keep = if slide <= mu_s * depth {
                     1.0
                 } else {
-                    (mu_k * bound / slide.max(1e-12)).min(1.0)
+                    (mu_k * depth / slide.max(1e-12)).min(1.0)
                 };
                 push = sub(push, scale(tang, keep));
             }
@@ -676,22 +570,8 @@ impl Model {
     }
 }
 
-/// A contact pair counts as one layer over another when the line between its points lies
-/// within 45° of the layers' normal (see `Model::self_collide`).
-const STACKED_COS: f64 = std::f64::consts::FRAC_1_SQRT_2;
-
-/// What a contact pass does with the pre-stabilisation's overlaps (`Model::self_collide`).
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Depths {
-    Ignore,
-    Record,
-    Add,
-}
-
 #[derive(Default)]
 struct Scratch {
-    pre_depth: Vec<f64>,
-    normals: Vec<Vec3>,
     mobility: Vec<f64>,
     q: Vec<Vec3>,
     q0: Vec<Vec3>,
@@ -978,40 +858,41 @@ mod tests {
         // The vertex pairs and the centroid pair.
         assert_eq!(pairs, vec![(0, 3), (1, 4), (2, 5), (6, 7)]);
         let mut sc = Scratch::default();
-        m.self_collide(
-            &mut p,
-            &[1.0; 6],
-            &pairs,
-            None,
-            None,
-            false,
-            false,
-            Depths::Ignore,
-            &mut sc,
-        );
+        m.self_collide(&mut p, &[1.0; 6], &pairs, None, None, false, &mut sc);
         assert!((p[3][2] - p[0][2] - 0.01).abs() < 1e-12);
     }
-}
 
-#[cfg(test)]
-mod timing {
     #[test]
-    #[ignore]
-    fn time_close_pairs() {
-        let mut s = 1u64;
-        let mut r = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let q: Vec<super::Vec3> = (0..3700)
-            .map(|_| [r() * 0.5, r() * 0.05, r() * 0.8])
-            .collect();
-        let t = std::time::Instant::now();
-        for _ in 0..100 {
-            std::hint::black_box(super::close_pairs(&q, 0.001));
-        }
-        eprintln!("close_pairs us {}", t.elapsed().as_micros() / 100);
+    fn a_layer_pressed_on_held_cloth_takes_the_whole_overlap_when_mass_weighted() {
+        let tri = vec![[0, 1, 2], [3, 4, 5]];
+        let m = Model::new(
+            tri,
+            vec![1.0; 6],
+            vec![],
+            Constraints::default(),
+            vec![],
+            0.01,
+        )
+        .unwrap();
+        let start: Vec<Vec3> = vec![
+            [0.0, 0.0, 0.0],
+            [0.3, 0.0, 0.0],
+            [0.0, 0.3, 0.0],
+            [0.0, 0.0, 0.004],
+            [0.3, 0.0, 0.004],
+            [0.0, 0.3, 0.004],
+        ];
+        // The first layer is held (inverse mass 0).
+        let w = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0];
+        let pairs = m.contacts(&start, 0.015);
+        let mut sc = Scratch::default();
+        let mut p = start.clone();
+        m.self_collide(&mut p, &w, &pairs, None, None, true, &mut sc);
+        assert_eq!(p[0], start[0]);
+        assert!((p[3][2] - 0.01).abs() < 1e-12);
+        // Half and half: the free layer moves half the overlap.
+        let mut p = start.clone();
+        m.self_collide(&mut p, &w, &pairs, None, None, false, &mut sc);
+        assert!((p[3][2] - 0.007).abs() < 1e-12);
     }
 }

@@ -190,9 +190,8 @@ impl PyClothKernel {
     #[pyo3(signature = (x, v, *, pinned, pinned_pos, capsules, tether_anchors=None,
                         tether_table=None, clip=None, dt=1.0/60.0, substeps=5, iterations=2,
                         damping=0.02, friction=None, prestabilize=false,
-                        detect_every_substep=false, contacts_in_sweeps=false,
-                        surface_normals=false, mass_weighted_contacts=false,
-                        self_collision=true, friction_counts_prestab=false))]
+                        detect_every_substep=false, mass_weighted_contacts=false,
+                        self_collision=true))]
     #[allow(clippy::too_many_arguments)]
     fn step<'py>(
         &self,
@@ -212,11 +211,8 @@ impl PyClothKernel {
         friction: Option<(f64, f64)>,
         prestabilize: bool,
         detect_every_substep: bool,
-        contacts_in_sweeps: bool,
-        surface_normals: bool,
         mass_weighted_contacts: bool,
         self_collision: bool,
-        friction_counts_prestab: bool,
     ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
         let n = self.model.n();
         let mut xs = points(&x, "x", Some(n))?;
@@ -273,11 +269,8 @@ impl PyClothKernel {
             friction,
             prestabilize,
             detect_every_substep,
-            contacts_in_sweeps,
-            surface_normals,
             mass_weighted_contacts,
             self_collision,
-            friction_counts_prestab,
         };
         let mut clip = clip;
         let clip_ref: Option<&mut Clip> = clip.as_deref_mut().map(|c| &mut c.inner);

@@ -82,10 +82,7 @@ PRESTABILIZE = True
 # Search cloth-cloth contacts in every substep (on the positions it predicts), not once per
 # step (see docs/synth.md, "Scoring at rest").
 DETECT_EVERY_SUBSTEP = False
-CONTACTS_IN_SWEEPS = False
-SURFACE_NORMALS = False
 MASS_WEIGHTED_CONTACTS = False
-FRICTION_COUNTS_PRESTAB = False
 # The arms move along minimum-jerk profiles (zero velocity and acceleration at both ends of
 # each motion), as a robot's trajectory generator does; session 2 started and stopped them at
 # full speed, which set the hanging garment swinging.
@@ -648,10 +645,7 @@ def trial(
                 friction=CLOTH_FRICTION,
                 prestabilize=PRESTABILIZE,
                 detect_every_substep=DETECT_EVERY_SUBSTEP,
-                contacts_in_sweeps=CONTACTS_IN_SWEEPS,
-                surface_normals=SURFACE_NORMALS,
                 mass_weighted_contacts=MASS_WEIGHTED_CONTACTS,
-                friction_counts_prestab=FRICTION_COUNTS_PRESTAB,
             )
             steps_run += 1
             current[:] = target

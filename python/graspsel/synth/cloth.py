@@ -840,11 +840,8 @@ class Kernel:
         friction: tuple[float, float] | None = None,
         prestabilize: bool = False,
         detect_every_substep: bool = False,
-        contacts_in_sweeps: bool = False,
-        surface_normals: bool = False,
         mass_weighted_contacts: bool = False,
         self_collision: bool = True,
-        friction_counts_prestab: bool = False,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Advance the cloth one time step; the arguments are :func:`step`'s, and ``clip`` a
         :meth:`Clip.compiled` (its ``seated`` changes in place).
@@ -852,19 +849,10 @@ class Kernel:
         Args:
             detect_every_substep: search cloth-cloth contacts at the start of every substep
                 (on the positions it predicts) instead of once per step.
-            contacts_in_sweeps: project the contacts (without friction) after every stretch
-                sweep but the last too, so that the sweeps and the contacts converge together
-                instead of taking turns; the last projection, with friction, stays after the
-                bending and the tethers.
-            surface_normals: push touching layers apart along the cloth's normal instead of
-                the line between the two collision points (src/cloth.rs, ``self_collide``).
             mass_weighted_contacts: split each contact's correction between its two points by
                 their inverse masses (0 for cloth held in the jaws), as every other constraint
                 is, instead of half and half.
             self_collision: whether to resolve cloth-cloth contact.
-            friction_counts_prestab: the friction bound of a contact counts the overlap the
-                pre-stabilisation removed from it at the substep's start too (src/cloth.rs,
-                ``self_collide``).
         """
         if tethers is not None and tethers.table is None:
             raise ValueError("tethers: the kernel needs the table form (make_tethers)")
@@ -878,7 +866,6 @@ class Kernel:
             tether_table=None if tethers is None else tethers.table,
             clip=clip, dt=dt, substeps=substeps, iterations=iterations, damping=damping,
             friction=friction, prestabilize=prestabilize,
-            detect_every_substep=detect_every_substep, contacts_in_sweeps=contacts_in_sweeps,
-            surface_normals=surface_normals, mass_weighted_contacts=mass_weighted_contacts,
-            self_collision=self_collision, friction_counts_prestab=friction_counts_prestab,
+            detect_every_substep=detect_every_substep,
+            mass_weighted_contacts=mass_weighted_contacts, self_collision=self_collision,
         )
