@@ -118,3 +118,16 @@ def test_bad_input_names_the_argument(setup):
         k.step(x[:-1], v)
     with pytest.raises(ValueError, match="pinned"):
         k.step(x, v, pinned=np.array([len(x)]), pinned_pos=np.zeros((1, 3)))
+
+
+def test_contacts_searched_every_substep_agree_on_slow_cloth(setup):
+    # Candidates reach half a thickness past contact, so for cloth moving under a millimetre a
+    # step, searching them once per step or in every substep finds the same touching pairs.
+    _, _, model, x, v = setup
+    k = cloth.Kernel(model)
+    slow = v * 0.01
+    a = k.step(x, slow, friction=(0.5, 0.4), prestabilize=True)
+    b = k.step(x, slow, friction=(0.5, 0.4), prestabilize=True, detect_every_substep=True)
+    assert np.abs(a[0] - b[0]).max() < 1e-12
+    c = k.step(x, slow, friction=(0.5, 0.4), prestabilize=True, self_collision=False)
+    assert np.abs(a[0] - c[0]).max() > 1e-4  # the layers do push each other
