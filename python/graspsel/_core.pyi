@@ -8,6 +8,8 @@ import numpy.typing as npt
 __all__ = [
     "FLATNESS_RESOLUTION",
     "Camera",
+    "ClothClip",
+    "ClothKernel",
     "Grasp",
     "InputError",
     "Selection",
@@ -277,3 +279,63 @@ def grasp_at(
 
 def default_T_base_camera() -> npt.NDArray[np.float64]:
     """SPEC §1's default: base x = optical z, base y = -optical x, base z = -optical y."""
+
+# The simulated trial's compiled cloth step (src/cloth.rs); used through
+# graspsel.synth.cloth.Kernel and Clip, which build them from a ClothModel.
+
+@final
+class ClothClip:
+    """The hanger's clip of the simulated trial; ``seated`` changes as vertices leave it."""
+
+    def __new__(
+        cls,
+        hang: npt.NDArray[np.int64],
+        seats: npt.NDArray[np.float64],
+        edges: npt.NDArray[np.int64],
+        edge_rest: npt.NDArray[np.float64],
+        lip: float,
+        pull: float,
+        n: int,
+    ) -> ClothClip: ...
+    @property
+    def seated(self) -> npt.NDArray[np.bool_]: ...
+
+@final
+class ClothKernel:
+    """A ``graspsel.synth.cloth.ClothModel`` compiled, with the trial's cloth step."""
+
+    def __new__(
+        cls,
+        triangles: npt.NDArray[np.int64],
+        inv_mass: npt.NDArray[np.float64],
+        colours: list[tuple[npt.NDArray[np.int64], npt.NDArray[np.int64],
+                            npt.NDArray[np.float64], npt.NDArray[np.float64]]],
+        bending: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64],
+                       npt.NDArray[np.float64], npt.NDArray[np.float64]],
+        exclude: npt.NDArray[np.int64],
+        thickness: float,
+    ) -> ClothKernel: ...
+    @property
+    def n(self) -> int: ...
+    def contacts(self, x: npt.NDArray[np.float64], radius: float) -> npt.NDArray[np.int64]: ...
+    def step(
+        self,
+        x: npt.NDArray[np.float64],
+        v: npt.NDArray[np.float64],
+        *,
+        pinned: npt.NDArray[np.int64],
+        pinned_pos: npt.NDArray[np.float64],
+        capsules: npt.NDArray[np.float64],
+        tether_anchors: npt.NDArray[np.int64] | None = None,
+        tether_table: npt.NDArray[np.float64] | None = None,
+        clip: ClothClip | None = None,
+        dt: float = ...,
+        substeps: int = 5,
+        iterations: int = 2,
+        damping: float = 0.02,
+        friction: tuple[float, float] | None = None,
+        prestabilize: bool = False,
+        detect_every_substep: bool = False,
+        mass_weighted_contacts: bool = False,
+        self_collision: bool = True,
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]: ...
