@@ -68,7 +68,7 @@ def parse_args(argv: List[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     parser.add_argument("--decoder-channels", type=int, default=256)
-    parser.add_argument("--decoder-stride", type=int, default=4, choices=[4, 2])
+    parser.add_argument("--decoder-stride", type=int, default=4, choices=[4, 2, 1])
     parser.add_argument(
         "--shipped",
         action="store_true",
