@@ -122,5 +122,5 @@ fn main() {
         select(mask.view(), 1, 2, depth.view(), &params, None).expect("select")
     });
     let px: Vec<_> = sel.grasps.iter().map(|g| (g.side, g.u, g.v)).collect();
-    println!("select   {t}  {px:?}");
+    println!("select   {t}  {px:?}  {:?}", sel.work);
 }

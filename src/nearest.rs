@@ -128,76 +128,85 @@ impl<'a> Columns<'a> {
 /// otherwise one carried over from nearby cells by two chamfer passes. Any inner pixel bounds
 /// the nearest one's distance from above; a near one bounds it tightly.
 struct Grid {
-    gw: usize,
-    near: Pooled<Option<(u32, u32)>>,
+    /// Columns of `near`: the grid's, plus a border cell on each side.
+    stride: usize,
+    /// Per cell (row-major, with a border of empty cells all round so that every cell has
+    /// 8 neighbours), its inner pixel packed as row << 32 | column, [`EMPTY`] for none.
+    near: Pooled<u64>,
 }
+
+/// A cell of [`Grid`] without an inner pixel.
+const EMPTY: u64 = u64::MAX;
 
 impl Grid {
     fn new(collar: &Collar, work: &mut Work) -> Self {
         let (h, w) = collar.shape;
         let (gh, gw) = (h.div_ceil(CELL), w.div_ceil(CELL));
-        let mut near = Pooled::filled(gh * gw, None);
+        let stride = gw + 2;
+        let mut near = Pooled::filled((gh + 2) * stride, EMPTY);
+        let cell = |gr: usize, gc: usize| (gr + 1) * stride + gc + 1;
         for (j, &c) in collar.edge_cols.iter().enumerate() {
             let span = collar.edge_start[j] as usize..collar.edge_start[j + 1] as usize;
             for &r in &collar.edge_rows[span] {
-                near[(r as usize / CELL) * gw + c as usize / CELL].get_or_insert((r, c));
+                let i = cell(r as usize / CELL, c as usize / CELL);
+                if near[i] == EMPTY {
+                    near[i] = u64::from(r) << 32 | u64::from(c);
+                }
             }
         }
-        // Squared distance from the centre of cell (gr, gc) to q (none: infinitely far).
-        let d2 = |gr: usize, gc: usize, q: Option<(u32, u32)>| {
-            q.map_or(i64::MAX, |(qr, qc)| {
-                let (r, c) = ((gr * CELL + CELL / 2) as i64, (gc * CELL + CELL / 2) as i64);
-                (r - i64::from(qr)).pow(2) + (c - i64::from(qc)).pow(2)
-            })
+        // Squared distance from the centre (r, c) of a cell to q (none: infinitely far).
+        let d2 = |r: i64, c: i64, q: u64| {
+            let p = if q == EMPTY { 0 } else { q };
+            let (qr, qc) = ((p >> 32) as i64, (p & 0xffff_ffff) as i64);
+            let d = (r - qr).pow(2) + (c - qc).pow(2);
+            if q == EMPTY {
+                i64::MAX
+            } else {
+                d
+            }
         };
-        let relax =
-            |near: &mut [Option<(u32, u32)>], gr: usize, gc: usize, from: [Option<usize>; 4]| {
-                let i = gr * gw + gc;
-                for f in from.into_iter().flatten() {
-                    if d2(gr, gc, near[f]) < d2(gr, gc, near[i]) {
-                        near[i] = near[f];
-                    }
-                }
-            };
-        let at = |r: Option<usize>, c: Option<usize>| match (r, c) {
-            (Some(r), Some(c)) if c < gw => Some(r * gw + c),
-            _ => None,
+        // Takes the nearest to the cell's centre of its own and its neighbours' pixels (which
+        // is nearest is unpredictable: selects, not branches).
+        let relax = |near: &mut [u64], gr: usize, gc: usize, from: [isize; 4]| {
+            let i = cell(gr, gc);
+            let (r, c) = ((gr * CELL + CELL / 2) as i64, (gc * CELL + CELL / 2) as i64);
+            let mut q = near[i];
+            let mut best = d2(r, c, q);
+            for f in from {
+                let p = near[i.wrapping_add_signed(f)];
+                let d = d2(r, c, p);
+                let nearer = d < best;
+                best = if nearer { d } else { best };
+                q = if nearer { p } else { q };
+            }
+            near[i] = q;
         };
+        let s = stride as isize;
         for gr in 0..gh {
             for gc in 0..gw {
-                let up = gr.checked_sub(1);
-                let from = [
-                    at(Some(gr), gc.checked_sub(1)),
-                    at(up, gc.checked_sub(1)),
-                    at(up, Some(gc)),
-                    at(up, Some(gc + 1)),
-                ];
-                relax(&mut near, gr, gc, from);
+                relax(&mut near, gr, gc, [-1, -s - 1, -s, -s + 1]);
             }
         }
         for gr in (0..gh).rev() {
             for gc in (0..gw).rev() {
-                let down = (gr + 1 < gh).then_some(gr + 1);
-                let from = [
-                    at(Some(gr), Some(gc + 1)),
-                    at(down, Some(gc + 1)),
-                    at(down, Some(gc)),
-                    at(down, gc.checked_sub(1)),
-                ];
-                relax(&mut near, gr, gc, from);
+                relax(&mut near, gr, gc, [1, s + 1, s, s - 1]);
             }
         }
         work.grid_cells += 2 * (gh * gw) as u64;
-        Grid { gw, near }
+        Grid { stride, near }
     }
 
     /// The squared distance from (r, x) to the inner pixel kept for its cell: an upper bound
     /// on the distance to the nearest inner pixel. (The smallest over the 3x3 cells around it
     /// gave no narrower windows on the benchmark's strays, at 9 times the look-ups.)
     fn bound(&self, r: usize, x: usize) -> i64 {
-        let (qr, qc) = self.near[(r / CELL) * self.gw + x / CELL]
-            .expect("every cell gets an inner pixel when the collar has one");
-        (r as i64 - i64::from(qr)).pow(2) + (x as i64 - i64::from(qc)).pow(2)
+        let q = self.near[(r / CELL + 1) * self.stride + x / CELL + 1];
+        assert!(
+            q != EMPTY,
+            "every cell gets an inner pixel when the collar has one"
+        );
+        let (qr, qc) = ((q >> 32) as i64, (q & 0xffff_ffff) as i64);
+        (r as i64 - qr).pow(2) + (x as i64 - qc).pow(2)
     }
 }
 
@@ -233,11 +242,16 @@ impl Scratch {
             // Without short-circuits: one unpredictable branch (the caller's) instead of two.
             (db < da) | ((db == da) & (sites[b].row < sites[a].row))
         };
-        // First x at which site b (right of a) beats site a.
+        // First x at which site b (right of a) beats site a, if it is below x_end.
         let start = |a: usize, b: usize| {
             let (sa, sb) = (sites[a], sites[b]);
             let (i, u) = (sa.pos, sb.pos);
             let (n, d) = (u * u - i * i + sb.g * sb.g - sa.g * sa.g, 2 * (u - i));
+            // n ≥ x_end·d: floor(n / d) ≥ x_end, so b never wins inside the range; no
+            // division needed (a site right of the group often ends here).
+            if n >= x_end * d {
+                return None;
+            }
             // floor(n / d). Below 2^52, through f64: n and d are exact and a non-integer
             // quotient is at least 1/d from the next integer, far more than the division's
             // rounding, and an f64 division is several times cheaper than a 64-bit idiv.
@@ -251,11 +265,12 @@ impl Scratch {
             }
             // At an integer intersection the values tie; b takes it only with the smaller row
             // (equal rows leave it to a, the smaller column).
-            if q * d == n && sb.row < sa.row {
+            let x = if q * d == n && sb.row < sa.row {
                 q
             } else {
                 q + 1
-            }
+            };
+            (x < x_end).then_some(x)
         };
         let (s, t) = (&mut self.s, &mut self.t);
         s.clear();
@@ -274,8 +289,7 @@ impl Scratch {
                     t.pop();
                     continue;
                 }
-                let x = start(s[q], b);
-                if x < x_end {
+                if let Some(x) = start(s[q], b) {
                     s.push(b);
                     t.push(x);
                 }
@@ -285,16 +299,13 @@ impl Scratch {
     }
 }
 
+/// A window this many times wider than its group's number of pixels marks a row of a stray
+/// blob, which [`candidate_offsets`] tests for being skipped.
+const SPARSE: i64 = 8;
+
 /// A pending outer pixel: index into `collar.outer`, column, squared reach and reach (its
 /// integer square root).
 type Query = (usize, i64, i64, i64);
-
-/// `if c { a } else { b }` as a bit mask, so that it compiles without a branch.
-#[inline]
-fn select(c: bool, a: i64, b: i64) -> i64 {
-    let m = -i64::from(c);
-    (a & m) | (b & !m)
-}
 
 fn isqrt(v: i64) -> i64 {
     let mut s = (v as f64).sqrt() as i64;
@@ -318,27 +329,41 @@ fn settle_row(
     out: &mut [Offset],
     unsettled: &mut Vec<Query>,
     scratch: &mut Scratch,
+    skip: Option<(&Collar, usize, usize)>,
     work: &mut Work,
 ) {
     let mut i = 0;
     while i < queries.len() {
         // A group: queries whose windows [x − ρ, x + ρ] overlap or touch, so that the columns
         // of their union are one range.
-        let (_, x, _, reach) = queries[i];
-        let (mut left, mut right, mut top) = (x - reach, x + reach, reach);
+        let (_, x, r2, reach) = queries[i];
+        let (mut left, mut right, mut top2) = (x - reach, x + reach, r2);
         let mut end = i + 1;
         while end < queries.len() {
-            let (_, x, _, reach) = queries[end];
+            let (_, x, r2, reach) = queries[end];
             if x - reach > right + 1 {
                 break;
             }
             left = left.min(x - reach);
             right = right.max(x + reach);
-            top = top.max(reach);
+            top2 = top2.max(r2);
             end += 1;
         }
         let group = &queries[i..end];
         i = end;
+        let (x_first, x_last) = (group[0].1, group[group.len() - 1].1);
+        // A narrow group with a wide window (a stray blob's row) whose pixels are nobody's
+        // candidate's neighbours is skipped (see `candidate_offsets`).
+        if let Some((collar, radius, min_neighbours)) = skip {
+            let needed = min_neighbours.saturating_add(1);
+            if right - left + 1 > SPARSE * group.len() as i64
+                && group.iter().all(|&(_, x, _, _)| {
+                    fewer_outer_near(collar, r, x, radius.saturating_mul(2), needed, work)
+                })
+            {
+                continue;
+            }
+        }
         scratch.sites.clear();
         let first = columns.cols.partition_point(|&c| i64::from(c) < left);
         for j in first..columns.cols.len() {
@@ -348,8 +373,11 @@ fn settle_row(
             }
             work.column_lookups += 1;
             let (g, row) = columns.at(j, r as u32);
-            // A column whose pixel is farther than every reach of the group cannot win.
-            if g <= top {
+            // A column's pixel at least dx columns from every query of the group and g rows
+            // away is farther than every reach when dx² + g² exceeds the largest squared reach,
+            // so it cannot be a settled query's answer.
+            let dx = (x_first - c).max(c - x_last).max(0);
+            if g.min(1 << 31).pow(2) + dx * dx <= top2 {
                 scratch.sites.push(Site { pos: c, g, row });
             }
         }
@@ -390,10 +418,74 @@ fn settle_row(
 /// nearest inner pixel under the (squared distance, row, column) tie-break; `None` when the
 /// collar has no inner pixel.
 pub fn outward_offsets(collar: &Collar, work: &mut Work) -> Option<Pooled<Offset>> {
+    offsets(collar, None, work)
+}
+
+/// [`outward_offsets`] for the outer pixels that a flatness window of half-width `radius`
+/// with at least `min_neighbours` other outer pixels (a candidate's) can hold: every outer
+/// pixel within `radius` (in both directions) of a candidate gets its exact offset; others
+/// may be left at (0, 0), an offset no pixel has. F and the grasps only read the former.
+///
+/// A row of outer pixels far from everything else (a stray blob's) costs a window as wide
+/// as its distance to the inner pixels; a small stray blob is nobody's candidate, so this
+/// skips it: a pixel with at most `min_neighbours` outer pixels within 2·`radius` of it has
+/// no candidate within `radius` (each such window lies inside that larger one).
+pub fn candidate_offsets(
+    collar: &Collar,
+    radius: usize,
+    min_neighbours: usize,
+    work: &mut Work,
+) -> Option<Pooled<Offset>> {
+    offsets(collar, Some((radius, min_neighbours)), work)
+}
+
+/// The offset [`candidate_offsets`] leaves for a pixel it skips.
+pub const SKIPPED: Offset = Offset { du: 0, dv: 0 };
+
+/// Whether fewer than `needed` outer pixels lie within Chebyshev distance `reach` of the
+/// outer pixel (r, x) (itself included): counted row by row, stopping at `needed`.
+fn fewer_outer_near(
+    collar: &Collar,
+    r: usize,
+    x: i64,
+    reach: usize,
+    needed: usize,
+    work: &mut Work,
+) -> bool {
+    let rows = collar.outer_rows();
+    let lo = r.saturating_sub(reach);
+    let mut i = rows.partition_point(|(rr, _)| *rr < lo);
+    let mut n = 0usize;
+    while i < rows.len() && rows[i].0 <= r.saturating_add(reach) {
+        work.skip_checks += 1;
+        let run = &collar.outer[rows[i].1.clone()];
+        let reach = reach.min(1 << 31) as i64;
+        let near = |p: &(u32, u32)| (i64::from(p.1) - x).abs() <= reach;
+        // A stray blob's short run is counted without branches; a long one (a collar band's)
+        // by two binary searches.
+        n += if run.len() <= 16 {
+            run.iter().map(|p| usize::from(near(p))).sum::<usize>()
+        } else {
+            let a = run.partition_point(|p| i64::from(p.1) < x - reach);
+            a + run[a..].partition_point(near) - a
+        };
+        if n >= needed {
+            return false;
+        }
+        i += 1;
+    }
+    true
+}
+
+fn offsets(
+    collar: &Collar,
+    candidates: Option<(usize, usize)>,
+    work: &mut Work,
+) -> Option<Pooled<Offset>> {
     if collar.n_inner == 0 {
         return None;
     }
-    let mut out = Pooled::filled(collar.n_outer, Offset { du: 0, dv: 0 });
+    let mut out = Pooled::filled(collar.n_outer, SKIPPED);
     let mut columns = Columns::new(collar);
     let mut grid: Option<Grid> = None;
     let mut scratch = Scratch::default();
@@ -416,25 +508,20 @@ pub fn outward_offsets(collar: &Collar, work: &mut Work) -> Option<Pooled<Offset
             while a < above.end && i64::from(collar.outer[a].1) < x - 1 {
                 a += 1;
             }
-            // The pixels above at columns x − 1 ..= x + 1 are among outer[a..a + 3]. Which of
-            // them is nearest is unpredictable, so the minimum is taken without branches (the
-            // first of equals, as a scan would).
+            // The pixels above at columns x − 1 ..= x + 1 are among outer[a..a + 3].
             let (mut r2, mut dc, mut dr) = (i64::MAX, 0, 0);
-            if a < above.end {
-                for j in 0..3 {
-                    let b = (a + j).min(above.end - 1);
-                    let xb = i64::from(collar.outer[b].1);
-                    let o = out[b];
-                    let c = (x - xb + i64::from(o.du)).abs();
-                    let d = (i64::from(o.dv) + 1).abs();
-                    let there = (a + j < above.end) & (xb <= x + 1);
-                    let d2 = select(there, c * c + d * d, i64::MAX);
-                    let nearer = d2 < r2;
-                    (r2, dc, dr) = (
-                        select(nearer, d2, r2),
-                        select(nearer, c, dc),
-                        select(nearer, d, dr),
-                    );
+            if a < above.end && i64::from(collar.outer[a].1) <= x + 1 {
+                // The pixel straight above when there is one (in a band nearly always, and
+                // its bound is the tightest but for a fraction of a pixel), else the one at
+                // x − 1 or x + 1.
+                let straight = a + 1 < above.end && i64::from(collar.outer[a + 1].1) == x;
+                let b = a + usize::from(straight);
+                let o = out[b];
+                // (0, 0): a pixel left out as no candidate's neighbour, which bounds nothing.
+                if o != SKIPPED {
+                    dc = (x - i64::from(collar.outer[b].1) + i64::from(o.du)).abs();
+                    dr = (i64::from(o.dv) + 1).abs();
+                    r2 = dc * dc + dr * dr;
                 }
             }
             // √(a² + b²) ≤ a + b/2 for b ≤ a: a reach at least the distance without a square
@@ -471,6 +558,7 @@ pub fn outward_offsets(collar: &Collar, work: &mut Work) -> Option<Pooled<Offset
             &mut out,
             &mut second,
             &mut scratch,
+            candidates.map(|(radius, min_n)| (collar, radius, min_n)),
             work,
         );
         if second.is_empty() {
@@ -492,6 +580,7 @@ pub fn outward_offsets(collar: &Collar, work: &mut Work) -> Option<Pooled<Offset
             &mut out,
             &mut left,
             &mut scratch,
+            None,
             work,
         );
         debug_assert!(left.is_empty(), "the second try is exact for every pixel");
@@ -593,6 +682,65 @@ mod tests {
         assert!(
             grid_used >= 10,
             "only {grid_used} trials took the second try's grid"
+        );
+    }
+
+    #[test]
+    fn candidate_offsets_are_exact_wherever_a_candidate_window_reaches() {
+        // Sparse stray blobs of both classes around a band: small blobs far from everything
+        // are skipped, every pixel within the radius of a candidate matches all pairs.
+        let mut rng = XorShift(0x51f15e);
+        let (mut skipped_total, mut checks) = (0, 0);
+        for trial in 0..40 {
+            let (h, w) = (60 + trial * 7 % 90, 70 + trial * 11 % 120);
+            let mut m = Array2::<u8>::zeros((h, w));
+            for c in 5..w - 5 {
+                m[[h / 2, c]] = 2;
+                m[[h / 2 + 1, c]] = 1;
+                m[[h / 2 + 2, c]] = 1;
+            }
+            for _ in 0..(10 + trial % 30) {
+                let (r, c) = (
+                    (rng.next() % h as u64) as usize,
+                    (rng.next() % w as u64) as usize,
+                );
+                let (bh, bw) = (1 + rng.next() % 4, 1 + rng.next() % 4);
+                let label = 1 + (rng.next() % 2) as u8;
+                for rr in r..(r + bh as usize).min(h) {
+                    for cc in c..(c + bw as usize).min(w) {
+                        m[[rr, cc]] = label;
+                    }
+                }
+            }
+            let (radius, min_n) = ([1, 2, 3][trial % 3], [2, 4, 6][trial % 3]);
+            let collar = Collar::from_labels(m.view(), 1, 2).unwrap();
+            let mut work = Work::default();
+            let got = candidate_offsets(&collar, radius, min_n, &mut work).map(Pooled::into_vec);
+            let want = brute(&m);
+            let (Some(got), Some(want)) = (got, want) else {
+                continue;
+            };
+            checks += work.skip_checks;
+            let px: Vec<(usize, usize)> = (0..collar.n_outer).map(|k| collar.outer_rc(k)).collect();
+            let near = |a: (usize, usize), b: (usize, usize), d: usize| {
+                a.0.abs_diff(b.0) <= d && a.1.abs_diff(b.1) <= d
+            };
+            let candidate =
+                |p: (usize, usize)| px.iter().filter(|&&q| near(p, q, radius)).count() > min_n;
+            for (k, &p) in px.iter().enumerate() {
+                let needed = px.iter().any(|&q| near(p, q, radius) && candidate(q));
+                if needed {
+                    assert_eq!(got[k], want[k], "trial {trial}, pixel {p:?}");
+                } else if got[k] == SKIPPED {
+                    skipped_total += 1;
+                } else {
+                    assert_eq!(got[k], want[k], "trial {trial}, pixel {p:?}");
+                }
+            }
+        }
+        assert!(
+            skipped_total > 20 && checks > 0,
+            "{skipped_total} skipped, {checks} checks"
         );
     }
 

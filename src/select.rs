@@ -7,7 +7,7 @@ use crate::depth::{has_neighbour_depth, nearest_valid_depth, neighbour_depth, De
 use crate::error::{Error, Result};
 use crate::flatness::{for_each_flatness, Flatness};
 use crate::mask::{Collar, MAX_SIDE};
-use crate::nearest::outward_offsets;
+use crate::nearest::candidate_offsets;
 use crate::pose::{grasp_pose, GraspPose, RigidTransform};
 use crate::work::Work;
 
@@ -177,7 +177,7 @@ pub fn flatness_map<M: Copy + PartialEq>(
     let min_n = min_neighbours.unwrap_or(2 * radius);
     let collar = Collar::from_labels(mask, outer, inner)?;
     let mut work = Work::default();
-    let offsets = outward_offsets(&collar, &mut work);
+    let offsets = candidate_offsets(&collar, radius, min_n, &mut work);
     for_each_flatness(
         &collar,
         offsets.as_deref().map(|o| o.as_slice()),
@@ -203,7 +203,7 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
     check_depth_shape(&mask, &depth)?;
     let collar = Collar::from_labels(mask, outer, inner)?;
     let mut work = Work::default();
-    let offsets = outward_offsets(&collar, &mut work);
+    let offsets = candidate_offsets(&collar, params.radius, params.min_neighbours, &mut work);
     let (mut left, mut right) = (SideStats::default(), SideStats::default());
     // Per side, the candidates with depth as (quantised F, outer index, F). F arrives in the
     // order of `collar.outer`, row-major, so ordering by (key, index) is ordering by

@@ -18,6 +18,9 @@ pub struct Work {
     pub window_updates: u64,
     /// Pairs of a left and a right candidate compared by a minimum separation.
     pub pair_checks: u64,
+    /// Rows of outer pixels counted to find that a stray pixel is no candidate's neighbour
+    /// (so its nearest inner pixel is not needed).
+    pub skip_checks: u64,
 }
 
 impl Work {
@@ -28,5 +31,6 @@ impl Work {
             + self.grid_cells
             + self.window_updates
             + self.pair_checks
+            + self.skip_checks
     }
 }

@@ -260,7 +260,7 @@ type SelectionState = (
     usize,
     (usize, usize),
     (usize, usize),
-    (u64, u64, u64, u64, u64),
+    (u64, u64, u64, u64, u64, u64),
     (Vec<GraspState>, Vec<GraspState>),
     (usize, usize),
 );
@@ -336,6 +336,7 @@ impl PySelection {
         d.set_item("grid_cells", w.grid_cells)?;
         d.set_item("window_updates", w.window_updates)?;
         d.set_item("pair_checks", w.pair_checks)?;
+        d.set_item("skip_checks", w.skip_checks)?;
         d.set_item("total", w.total())?;
         Ok(d)
     }
@@ -400,6 +401,7 @@ impl PySelection {
                 w.grid_cells,
                 w.window_updates,
                 w.pair_checks,
+                w.skip_checks,
             ),
             (
                 s.candidates[0].iter().map(grasp_state).collect(),
@@ -438,6 +440,7 @@ impl PySelection {
                     grid_cells: work.2,
                     window_updates: work.3,
                     pair_checks: work.4,
+                    skip_checks: work.5,
                 },
             },
         })
