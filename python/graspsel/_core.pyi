@@ -154,7 +154,8 @@ class Selection:
     def work(self) -> dict[str, int]:
         """Elementary steps of the core past its one pass over the image: ``column_lookups``,
         ``envelope_sites``, ``grid_cells``, ``window_updates``, ``pair_checks`` (the
-        minimum-separation search) and their ``total``. A machine-independent cost, which
+        minimum-separation search), ``skip_checks`` (rows counted to leave out stray pixels
+        no candidate needs) and their ``total``. A machine-independent cost, which
         follows the number of collar pixels."""
     def to_dict(self) -> dict[str, Any]:
         """Plain Python values; with ``top_k > 1`` also ``left_candidates`` and
