@@ -8,6 +8,9 @@ use pyo3::prelude::*;
 use super::invalid;
 use crate::cloth::{Capsule, Clip, Constraints, Model, StepOptions, Tethers, Vec3};
 
+/// A step's result: the new positions and velocities, (N, 3) each.
+type PositionsVelocities<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
+
 type Cons<'py> = (
     PyReadonlyArray1<'py, i64>,
     PyReadonlyArray1<'py, i64>,
@@ -213,7 +216,7 @@ impl PyClothKernel {
         detect_every_substep: bool,
         mass_weighted_contacts: bool,
         self_collision: bool,
-    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    ) -> PyResult<PositionsVelocities<'py>> {
         let n = self.model.n();
         let mut xs = points(&x, "x", Some(n))?;
         let mut vs = points(&v, "v", Some(n))?;
