@@ -79,6 +79,15 @@ def test_png(tmp_path):
     path = cm.save_png(tmp_path / "cm.png", ["background", "outer", "inner", "cloth"])
     img = cv2.imread(str(path))
     assert img is not None and img.shape[0] > 300
+    # Each cell is filled by its row-normalised share (white 0 .. red 1): rows of MATRIX are
+    # [1/2 1/2 0 0], [0 1 0 0], [1/3 0 2/3 0] and an empty row (all white). Sampled in the
+    # cell's top-right corner, clear of its text; 130 px margin and 90 px cells (4 classes).
+    share = np.array([[1 / 2, 1 / 2, 0, 0], [0, 1, 0, 0], [1 / 3, 0, 2 / 3, 0], [0, 0, 0, 0]])
+    for i in range(4):
+        for j in range(4):
+            b, g, r = (int(c) for c in img[130 + 90 * i + 4, 130 + 90 * j + 85])
+            assert r == 255 and b == g, (i, j, (b, g, r))
+            assert abs(g - 255 * (1 - share[i, j])) <= 1, (i, j, g)
     big = ConfusionMatrix(40).update(np.arange(40), np.arange(40))
     assert cv2.imread(str(big.save_png(tmp_path / "big.png"))) is not None
 
