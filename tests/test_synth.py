@@ -270,6 +270,22 @@ def test_synth_command(tmp_path):
     depth = cv2.imread(str(out / "depth" / "000001.png"), cv2.IMREAD_UNCHANGED)
     assert depth.dtype == np.uint16 and depth.shape == (48, 64)
     assert (out / "train.txt").exists() and (out / "test.txt").exists()
+    # The files hold the scene the flags describe, not only files of the right shape.
+    from graspsel.synth.dataset import scene_seed
+
+    want = generate_scene(scene_seed(1, 1), size=(48, 64), drape_steps=3)
+    np.testing.assert_array_equal(depth, want.depth)
+    label = cv2.imread(str(out / "label" / "000001.png"), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(label, want.label)
+    rgb = cv2.imread(str(out / "rgb" / "000001.png"))[..., ::-1]
+    np.testing.assert_array_equal(rgb, want.rgb)
+    meta = json.loads((out / "meta" / "000001.json").read_text())
+    assert meta["name"] == "000001" and meta["index"] == 1 and meta["dataset_seed"] == 1
+    assert meta["camera"]["width"] == 64 and meta["camera"]["height"] == 48
+    assert meta["params"]["drape_steps"] == 3 and meta["depth_scale"] == 0.001
+    # The default split is the paper's share: round(2 * 150 / 350) = 1 training scene.
+    assert (out / "train.txt").read_text().split() == ["000000"]
+    assert (out / "test.txt").read_text().split() == ["000001"]
     assert main(["synth", "--out", str(out), "--count", "-1"]) == 2
 
 
