@@ -275,6 +275,10 @@ def test_min_outer_prob_drops_unsure_outer_pixels_before_selection(scene):
     assert r.to_dict()["dropped_outer"] == r.dropped_outer
     np.testing.assert_array_equal(r.mask, scene.mask)  # the model's own mask comes back
     assert r.probabilities is not None
+    # ... and they are the segmenter's own probabilities, unchanged by the relabelling.
+    _, probs = seg.predict(rgb, scene.depth, return_probs=True)
+    assert r.probabilities.dtype == np.float32
+    np.testing.assert_array_equal(r.probabilities, probs)
     assert all(g.pixel[0] >= column for g in r.grasps)
     # Under the threshold's other side nothing is dropped.
     low = Pipeline(seg, camera=scene.camera, min_outer_prob=0.25).grasps(rgb, scene.depth)
