@@ -67,7 +67,44 @@ def tiny_checkpoint(path, num_classes=4):
                            normalization=default_normalization())
 
 
-def test_demo_runs_the_whole_chain_by_default(tmp_path, capsys, cached_scene):
+def assert_same_values(d, img, scene, shipped):
+    """The demo's JSON and overlay against the chain run here on the same scene."""
+    import graspsel
+    from graspsel.labels import IGNORE_INDEX
+    from graspsel.overlay import draw_grasps
+    from graspsel.pipeline import Pipeline
+    from graspsel.segmenter import Segmenter
+
+    if shipped:
+        mask = Pipeline(Segmenter.default(device="cpu"), camera=scene.camera,
+                        T_base_camera=scene.T_base_camera).grasps(scene.rgb, scene.depth).mask
+    else:
+        mask = scene.label
+    want = graspsel.select(mask, scene.depth, camera=scene.camera,
+                           T_base_camera=scene.T_base_camera)
+    assert [tuple(g["pixel"]) for g in d["grasps"]] == [g.pixel for g in want]
+    for name, label in (("outer_edge", 1), ("inner_edge", 2)):
+        assert d["mask"]["pixels"][name] == int((mask == label).sum())
+    # mIoU and pixel accuracy by hand.
+    keep = scene.label != IGNORE_INDEX
+    m = d["mask_vs_labels"]
+    assert m["pixel_accuracy"] == pytest.approx(float((mask == scene.label)[keep].mean()))
+    ious = {}
+    for c, name in enumerate(["background", "outer_edge", "inner_edge", "cloth"]):
+        p, t = (mask == c) & keep, (scene.label == c) & keep
+        union = int((p | t).sum())
+        ious[name] = None if union == 0 else (p & t).sum() / union
+        assert (m["iou"][name] is None) == (ious[name] is None), name
+        if ious[name] is not None:
+            assert m["iou"][name] == pytest.approx(ious[name]), name
+    assert m["miou"] == pytest.approx(np.mean([v for v in ious.values() if v is not None]))
+    title = f"predicted, mIoU {m['miou']:.3f}" if shipped else "exact labels"
+    picture = draw_grasps(mask, want, scene.rgb, camera=scene.camera,
+                          T_base_camera=scene.T_base_camera, title=title)
+    np.testing.assert_array_equal(img, picture)
+
+
+def test_demo_runs_the_whole_chain_by_default(tmp_path, capsys, cached_scene, scene):
     out = tmp_path / "demo"
     assert cli.main(["demo", "--out", str(out), "--size", *SIZE]) == 0
     assert cached_scene == [(0, (96, 128))]
@@ -94,6 +131,8 @@ def test_demo_runs_the_whole_chain_by_default(tmp_path, capsys, cached_scene):
     assert d["seconds"]["trial"] >= 0 and d["seconds"]["total"] >= d["seconds"]["scene"]
     img = cv2.imread(str(out / "overlay.png"))
     assert img.shape == (96, 128, 3)
+    # The values too: the same chain run here gives the same mask, scores, grasps and picture.
+    assert_same_values(d, img, scene, shipped_model_available())
 
 
 def test_labels_flag_uses_the_exact_labels_and_says_so(tmp_path, cached_scene, scene):
@@ -113,7 +152,7 @@ def test_labels_flag_uses_the_exact_labels_and_says_so(tmp_path, cached_scene, s
 
 
 def test_without_a_shipped_model_the_demo_falls_back_with_a_note(tmp_path, monkeypatch,
-                                                                   cached_scene, capsys):
+                                                                   cached_scene, scene, capsys):
     from graspsel.segmenter import Segmenter
 
     def missing(device=None):
@@ -127,6 +166,7 @@ def test_without_a_shipped_model_the_demo_falls_back_with_a_note(tmp_path, monke
     assert "no shipped model found (weights/bifcnet-synthetic.pt is missing)" in (
         d["segmentation"]["note"])
     assert "graspsel demo: no shipped model found" in capsys.readouterr().err
+    assert_same_values(d, cv2.imread(str(out / "overlay.png")), scene, shipped=False)
 
 
 def test_any_saved_checkpoint_segments_and_is_scored(tmp_path, cached_scene, scene):
