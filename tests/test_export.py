@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import subprocess
 import sys
 
@@ -95,6 +96,19 @@ def test_export_through_the_graspsel_command_with_check(tmp_path, capsys):
     assert cli.main(["export", "--checkpoint", str(ckpt), "--onnx", str(out), "--check"]) == 0
     text = capsys.readouterr().out
     assert out.is_file() and "max |difference|" in text and "scaled" in text
+    # The printed numbers hold together and are within the default tolerance (1e-4) ...
+    diff, logit, scaled = (float(x) for x in re.search(
+        r"max \|difference\| = (\S+) \(largest \|logit\| (\S+), scaled (\S+)\)", text).groups())
+    assert logit > 0 and 0 <= scaled <= 1e-4
+    assert scaled == pytest.approx(diff / max(1.0, logit), rel=1e-2)
+    # ... and the written file is the checkpoint's model: same logits as PyTorch.
+    seg = Segmenter.from_checkpoint(ckpt, device="cpu")
+    rgb, depth = export.example_inputs(seg.module, 40, 56, seed=5)
+    session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        expected = seg.module(rgb, depth).numpy()
+    np.testing.assert_allclose(session.run(None, {"rgb": rgb.numpy()})[0], expected,
+                               atol=1e-4, rtol=0)
     missing = str(tmp_path / "none.pt")
     assert cli.main(["export", "--checkpoint", missing, "--onnx", str(out)]) == 2
     assert "is not a file" in capsys.readouterr().err
