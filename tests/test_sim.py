@@ -143,6 +143,12 @@ def test_jaws_take_an_edge_but_push_a_flat_sheet_away():
     # 5 mm below the top edge, approaching outwards (up): the edge lies between the jaws.
     edge = jaw_bite(x, tri, _pose_at(np.array([1.0, 0.0, 0.095])))
     assert edge.kind == "edge" and edge.layers == 1 and len(edge.vertices) > 0
+    # The vertices held are those around the pads (FINGER_WIDTH 24 mm across, from the tips
+    # 15 mm past the point back FINGER_LENGTH 40 mm; the grid is 20 mm), the edge's among them.
+    held = x[edge.vertices]
+    assert np.all(np.abs(held[:, 1]) <= 0.012 + 0.02 + 1e-9)
+    assert np.all(held[:, 2] >= 0.095 + 0.015 - 0.04 - 0.02 - 1e-9)
+    assert np.any(np.all(np.isclose(held, [1.0, 0.0, 0.1]), axis=1))  # the edge's middle
     assert 0 < edge.area <= PAD_AREA * 1.5
     # Stopped 10 cm short along the approach: nothing between the jaws.
     pose = _pose_at(np.array([1.0, 0.0, 0.095]))
