@@ -1,6 +1,6 @@
-# Stage 2 of the shipped model's recipe (docs/model-card.md): the stage-1 model
-# (cpu-synthetic.yaml) grown by a full-resolution decoder step and fine-tuned with a Lovász
-# term, on the same data and crops, on this 2-core CPU in about an hour (1 thread, bf16).
+# A variant of stage 2 of the shipped model's recipe (cpu-synthetic-stage2.yaml) with a
+# full-resolution decoder step: measured in session 4 and NOT shipped: it scored like the
+# stride-2 stage 2 and placed fewer grasps on the true outer edge (docs/model-card.md).
 #
 #   graspsel train --config training/configs/cpu-synthetic-s1.yaml --data data/synth480 \
 #       --init runs/cpu-synthetic/last.pt --out runs/cpu-synthetic-s1
