@@ -832,20 +832,24 @@ mod tests {
         assert_eq!(p[1], [0.1, 0.0, 0.0]);
     }
 
-    #[test]
-    fn pressed_layers_are_pushed_to_the_thickness() {
-        // Two single-triangle layers 4 mm apart, thickness 1 cm: one projection separates
-        // each vertex pair by half the missing distance per side (averaged).
-        let tri = vec![[0, 1, 2], [3, 4, 5]];
-        let m = Model::new(
-            tri,
+    /// Two single-triangle layers (vertices 0-2 and 3-5), unit masses, 1 cm thickness.
+    fn two_triangle_layers() -> Model {
+        Model::new(
+            vec![[0, 1, 2], [3, 4, 5]],
             vec![1.0; 6],
             vec![],
             Constraints::default(),
             vec![],
             0.01,
         )
-        .unwrap();
+        .unwrap()
+    }
+
+    #[test]
+    fn pressed_layers_are_pushed_to_the_thickness() {
+        // Two single-triangle layers 4 mm apart, thickness 1 cm: one projection separates
+        // each vertex pair by half the missing distance per side (averaged).
+        let m = two_triangle_layers();
         let mut p: Vec<Vec3> = vec![
             [0.0, 0.0, 0.0],
             [0.3, 0.0, 0.0],
@@ -864,16 +868,7 @@ mod tests {
 
     #[test]
     fn a_layer_pressed_on_held_cloth_takes_the_whole_overlap_when_mass_weighted() {
-        let tri = vec![[0, 1, 2], [3, 4, 5]];
-        let m = Model::new(
-            tri,
-            vec![1.0; 6],
-            vec![],
-            Constraints::default(),
-            vec![],
-            0.01,
-        )
-        .unwrap();
+        let m = two_triangle_layers();
         let start: Vec<Vec3> = vec![
             [0.0, 0.0, 0.0],
             [0.3, 0.0, 0.0],

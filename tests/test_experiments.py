@@ -220,19 +220,9 @@ def test_a_recipe_trains_with_graspsel_train_once_and_is_scored(tmp_path, monkey
     m = ex.segmentation_metrics(best, data, out)
     assert 0 <= m["miou"] <= 1 and 0 <= m["pixel_accuracy"] <= 1 and m["frames"] == 2
     # The scores are the model's on the test frames, as a user's Segmenter would see them.
-    import cv2
+    from tiny_dataset import segmenter_confusion
 
-    from graspsel.data.folder import read_frame, read_split
-    from graspsel.metrics import ConfusionMatrix
-    from graspsel.segmenter import Segmenter
-
-    seg = Segmenter.from_checkpoint(best, device="cpu")
-    cm = ConfusionMatrix(4)
-    for name in read_split(data, "test"):
-        sample, meta = read_frame(data, name)
-        raw = cv2.imread(str(data / "depth" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
-        cm.update(seg.predict(sample["rgb"], raw, depth_scale=meta["depth_scale"]),
-                  sample["label"])
+    cm = segmenter_confusion(best, data)
     assert m["pixel_accuracy"] == pytest.approx(cm.pixel_accuracy(), abs=1e-9)
     assert m["miou"] == pytest.approx(cm.miou(), abs=1e-9)
 

@@ -28,6 +28,7 @@ from tiny_dataset import (  # noqa: E402
     TINY,
     check_resume_is_exact,
     one_torch_thread,  # noqa: F401 (an autouse fixture: one torch thread per test)
+    segmenter_confusion,
     train_tiny,
     write_tiny_dataset,
 )
@@ -82,10 +83,6 @@ def test_run_folder_and_checkpoint(data, tmp_path):
 
 
 def test_eval_json_matches_segmenter(data, trained, tmp_path, capsys):
-    from graspsel.data.folder import read_frame, read_split
-    from graspsel.metrics import ConfusionMatrix
-    from graspsel.segmenter import Segmenter
-
     run = trained
     capsys.readouterr()
     assert cli(["eval", "--checkpoint", str(run / "best.pt"), "--data", str(data), "--json",
@@ -94,15 +91,7 @@ def test_eval_json_matches_segmenter(data, trained, tmp_path, capsys):
     assert set(scores) == {"miou", "pixel_accuracy", "iou"}
     assert list(scores["iou"]) == ["background", "outer_edge", "inner_edge", "cloth"]
     # The same numbers from the inference path a user takes: Segmenter on the raw PNGs.
-    seg = Segmenter.from_checkpoint(run / "best.pt", device="cpu")
-    cm = ConfusionMatrix(4)
-    import cv2
-
-    for name in read_split(data, "test"):
-        sample, meta = read_frame(data, name)
-        raw = cv2.imread(str(data / "depth" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
-        cm.update(seg.predict(sample["rgb"], raw, depth_scale=meta["depth_scale"]),
-                  sample["label"])
+    cm = segmenter_confusion(run / "best.pt", data)
     expect = cm.to_dict(["background", "outer_edge", "inner_edge", "cloth"])
     assert scores["pixel_accuracy"] == pytest.approx(expect["pixel_accuracy"], abs=1e-12)
     for k, v in expect["iou"].items():

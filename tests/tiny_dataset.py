@@ -73,6 +73,25 @@ def train_tiny(data: Path, out: Path, *overrides: str, resume: Path | None = Non
     return main(config, data, out, resume=resume)
 
 
+def segmenter_confusion(checkpoint: Path, data: Path, split: str = "test"):
+    """The confusion matrix of a checkpoint's ``Segmenter`` on a split's raw PNGs: the
+    inference path a user takes, to check what training and the runners report."""
+    import cv2
+
+    from graspsel.data.folder import read_frame, read_split
+    from graspsel.metrics import ConfusionMatrix
+    from graspsel.segmenter import Segmenter
+
+    seg = Segmenter.from_checkpoint(checkpoint, device="cpu")
+    cm = ConfusionMatrix(4)
+    for name in read_split(data, split):
+        sample, meta = read_frame(data, name)
+        raw = cv2.imread(str(data / "depth" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
+        cm.update(seg.predict(sample["rgb"], raw, depth_scale=meta["depth_scale"]),
+                  sample["label"])
+    return cm
+
+
 def same_state(a: dict, b: dict) -> bool:
     """Two state dicts hold the same tensors, bit for bit."""
     import torch
