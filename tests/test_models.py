@@ -162,8 +162,9 @@ def test_models_fused_map_feeds_both_branches_and_the_decoder():
         f = seen[f"fuse{i}"][1]
         for branch in ("rgb", "depth"):
             torch.testing.assert_close(seen[f"{branch}{i + 1}"][0][0], seen[f"{branch}{i}"][1] + f)
-    low, high, _, fine = seen["decoder"][0]
-    assert fine is None  # the default decoder stride 4 takes no stem map
+    low, high, _, fine, full = seen["decoder"][0]
+    # the default decoder stride 4 takes neither the stem map nor the full-resolution input
+    assert fine is None and full is None
     assert torch.equal(low, seen["fuse0"][1]) and torch.equal(high, seen["fuse3"][1])
 
 
