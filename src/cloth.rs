@@ -832,9 +832,10 @@ mod tests {
         assert_eq!(p[1], [0.1, 0.0, 0.0]);
     }
 
-    /// Two single-triangle layers (vertices 0-2 and 3-5), unit masses, 1 cm thickness.
-    fn two_triangle_layers() -> Model {
-        Model::new(
+    /// Two single-triangle layers (vertices 0-2 and 3-5) 4 mm apart, unit masses, 1 cm
+    /// thickness, and their positions.
+    fn two_triangle_layers() -> (Model, Vec<Vec3>) {
+        let m = Model::new(
             vec![[0, 1, 2], [3, 4, 5]],
             vec![1.0; 6],
             vec![],
@@ -842,15 +843,8 @@ mod tests {
             vec![],
             0.01,
         )
-        .unwrap()
-    }
-
-    #[test]
-    fn pressed_layers_are_pushed_to_the_thickness() {
-        // Two single-triangle layers 4 mm apart, thickness 1 cm: one projection separates
-        // each vertex pair by half the missing distance per side (averaged).
-        let m = two_triangle_layers();
-        let mut p: Vec<Vec3> = vec![
+        .unwrap();
+        let p = vec![
             [0.0, 0.0, 0.0],
             [0.3, 0.0, 0.0],
             [0.0, 0.3, 0.0],
@@ -858,6 +852,14 @@ mod tests {
             [0.3, 0.0, 0.004],
             [0.0, 0.3, 0.004],
         ];
+        (m, p)
+    }
+
+    #[test]
+    fn pressed_layers_are_pushed_to_the_thickness() {
+        // Two single-triangle layers 4 mm apart, thickness 1 cm: one projection separates
+        // each vertex pair by half the missing distance per side (averaged).
+        let (m, mut p) = two_triangle_layers();
         let pairs = m.contacts(&p, 0.015);
         // The vertex pairs and the centroid pair.
         assert_eq!(pairs, vec![(0, 3), (1, 4), (2, 5), (6, 7)]);
@@ -868,15 +870,7 @@ mod tests {
 
     #[test]
     fn a_layer_pressed_on_held_cloth_takes_the_whole_overlap_when_mass_weighted() {
-        let m = two_triangle_layers();
-        let start: Vec<Vec3> = vec![
-            [0.0, 0.0, 0.0],
-            [0.3, 0.0, 0.0],
-            [0.0, 0.3, 0.0],
-            [0.0, 0.0, 0.004],
-            [0.3, 0.0, 0.004],
-            [0.0, 0.3, 0.004],
-        ];
+        let (m, start) = two_triangle_layers();
         // The first layer is held (inverse mass 0).
         let w = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0];
         let pairs = m.contacts(&start, 0.015);
