@@ -275,22 +275,30 @@ def prepare_data(out: Path, base: Path = BASE_DATA, *, extra: bool = False,
 
 # --- models ----------------------------------------------------------------------------------
 
+def recipe_finished(key: str, out: Path) -> bool:
+    """Whether RECIPES[key]'s run in out/models/KEY reached its schedule's last epoch."""
+    import torch
+
+    run = out / "models" / key
+    last = run / "last.pt"
+    if not last.exists() or not (run / "best.pt").exists():
+        return False
+    ck = torch.load(last, map_location="cpu", weights_only=True)
+    return int(ck["epoch"]) >= int(ck["config"]["train"]["epochs"])
+
+
 def train_recipe(key: str, out: Path, data: Path, log: Any = print) -> Path:
     """Train (or resume) RECIPES[key] with `graspsel train` into out/models/KEY; returns its
     best.pt. A finished run (last.pt at the schedule's end) is not touched."""
-    import torch
-
     recipe = RECIPES[key]
     run = out / "models" / key
     last, best = run / "last.pt", run / "best.pt"
     cmd = [sys.executable, "-m", "graspsel.cli", "train", "--config", str(ROOT / recipe.config),
            "--data", str(data), "--out", str(run), "--augment", recipe.augment,
            f"data.train_split={recipe.split}", "data.val_split=test", *recipe.overrides]
+    if recipe_finished(key, out):
+        return best
     if last.exists():
-        ck = torch.load(last, map_location="cpu", weights_only=True)
-        total = int(ck["config"]["train"]["epochs"])
-        if int(ck["epoch"]) >= total and best.exists():
-            return best
         cmd += ["--resume", str(last)]
     log(" ".join(cmd))
     subprocess.run(cmd, check=True)
@@ -897,21 +905,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     for row in rows:
         ckpt = ckpts[row.name]
         if not args.summary_only and row.same_as is None:
-            if row.model in RECIPES and args.train and not ckpt.exists():
+            # Not `ckpt.exists()`: best.pt is written from the first evaluation on, so a run
+            # stopped half-way has one; train_recipe resumes it (and returns at once when the
+            # schedule is finished).
+            if row.model in RECIPES and args.train:
                 train_recipe(row.model, out, data, log)
             if row.grasps == "regression" and not ckpt.exists() and \
                     not args.no_regression_training:
                 train_regression(out, log=log)
-        if ckpt is not None and row.grasps != "regression" and ckpt.exists():
+        # A half-trained model's masks would be scored as the row's: wait for it.
+        trained = row.model not in RECIPES or recipe_finished(row.model, out)
+        if ckpt is not None and row.grasps != "regression" and ckpt.exists() and trained:
             eval_data = data if row.model in RECIPES else BASE_DATA
             seg[row.name] = (segmentation_metrics(ckpt, eval_data, out)
                              if not args.summary_only
                              else _cached_metrics(ckpt, out))
-        ok = ckpt is None or ckpt.exists()
+        ok = ckpt is None or (ckpt.exists() and trained)
         if row.same_as is None and ok and all(select_has(o) for o in row.needs):
             runnable.append(row)
         elif row.same_as is None:
-            log(f"{row.name}: not run ({'no model ' + str(ckpt) if not ok else 'option missing'})")
+            why = f"no trained model {ckpt}" if not ok else "option missing"
+            log(f"{row.name}: not run ({why})")
     if not args.summary_only and runnable:
         run_rows(runnable, trials=args.trials, size=args.size, out=out, ckpts=ckpts,
                  reference_cache=args.reference_cache, workers=args.workers,

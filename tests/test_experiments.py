@@ -234,6 +234,28 @@ def test_a_recipe_trains_with_graspsel_train_once_and_is_scored(tmp_path, monkey
     assert ex.segmentation_metrics(best, data, out) == m
 
 
+def test_a_half_trained_recipe_is_resumed_not_taken_for_finished(tmp_path, monkeypatch):
+    import torch
+
+    ex = _runner()
+    run = tmp_path / "models" / "tiny"
+    run.mkdir(parents=True)
+    monkeypatch.setitem(ex.RECIPES, "tiny", ex.Recipe("train150", "none"))
+    assert not ex.recipe_finished("tiny", tmp_path)
+    # What an interrupted run leaves: best.pt from an early evaluation, last.pt at epoch 19.
+    torch.save({"epoch": 19, "config": {"train": {"epochs": 60}}}, run / "last.pt")
+    torch.save({}, run / "best.pt")
+    assert not ex.recipe_finished("tiny", tmp_path)
+    calls = []
+    monkeypatch.setattr(ex.subprocess, "run", lambda cmd, **k: calls.append(cmd))
+    ex.train_recipe("tiny", tmp_path, tmp_path, log=lambda _s: None)
+    assert len(calls) == 1 and calls[0][calls[0].index("--resume") + 1] == str(run / "last.pt")
+    torch.save({"epoch": 60, "config": {"train": {"epochs": 60}}}, run / "last.pt")
+    assert ex.recipe_finished("tiny", tmp_path)
+    ex.train_recipe("tiny", tmp_path, tmp_path, log=lambda _s: None)
+    assert len(calls) == 1
+
+
 def test_trials_are_appended_resumed_cached_and_go_stale(tmp_path, monkeypatch):
     import graspsel.sim.reference as reference
     import graspsel.synth.scene as synth_scene
