@@ -51,10 +51,10 @@ BASE_DATA = ROOT / "out" / "data" / "synth480v2"
 # this dataset seed (its own stream: no other dataset of the project uses it).
 EXTRA_SEED = 3
 EXTRA_COUNT = 200
-# Where the trial evaluation (benchmarks/trial_eval.py --scenes 100 --out out/sim/eval100v4,
-# the compiled-kernel trial: reference version 4) caches each scene's best-pair reference; the
+# Where the trial evaluation (benchmarks/trial_eval.py --scenes 100 --out out/sim/eval100v5,
+# the kernel trial with momentum-conserving contacts: reference version 5) caches each scene's best-pair reference; the
 # experiments read it (and add to it) rather than run the reference pairs again.
-REFERENCE_CACHE = ROOT / "out" / "sim" / "eval100v4" / "reference"
+REFERENCE_CACHE = ROOT / "out" / "sim" / "eval100v5" / "reference"
 RECIPE = "training/configs/experiments-bifcnet.yaml"
 THRESHOLDS = (0.8, 0.9, 0.95)
 # Sources whose change changes a trial's outcome: the scene generator and the trial.

@@ -206,6 +206,12 @@ pub struct StepOptions {
     pub mass_weighted_contacts: bool,
     /// Resolve cloth-cloth contact at all.
     pub self_collision: bool,
+    /// Project each contact as a constraint on the vertices it involves (a triangle
+    /// centroid's correction spread over its three vertices by their barycentric weight and
+    /// inverse mass), relaxed per contact, so that the contact pass moves no momentum
+    /// between free cloth and nowhere (see `Model::self_collide_conserving`). Off: the
+    /// averaged pushes of `graspsel.synth.cloth.step`.
+    pub conserve_momentum: bool,
 }
 
 impl Default for StepOptions {
@@ -220,6 +226,7 @@ impl Default for StepOptions {
             detect_every_substep: false,
             mass_weighted_contacts: false,
             self_collision: true,
+            conserve_momentum: false,
         }
     }
 }
@@ -348,15 +355,19 @@ impl Model {
                 pairs = self.contacts(&pred, search);
             }
             if opts.prestabilize && !pairs.is_empty() {
-                self.self_collide(
-                    x,
-                    &w,
-                    &pairs,
-                    None,
-                    None,
-                    opts.mass_weighted_contacts,
-                    &mut scratch,
-                );
+                if opts.conserve_momentum {
+                    self.self_collide_conserving(x, &w, &pairs, None, None, &mut scratch);
+                } else {
+                    self.self_collide(
+                        x,
+                        &w,
+                        &pairs,
+                        None,
+                        None,
+                        opts.mass_weighted_contacts,
+                        &mut scratch,
+                    );
+                }
             }
             for k in 0..n {
                 let free = if w[k] > 0.0 { 1.0 } else { 0.0 };
@@ -376,15 +387,26 @@ impl Model {
                 project_tethers(&mut p, &w, t, &mut scratch);
             }
             if !pairs.is_empty() {
-                self.self_collide(
-                    &mut p,
-                    &w,
-                    &pairs,
-                    Some(x.as_slice()),
-                    opts.friction,
-                    opts.mass_weighted_contacts,
-                    &mut scratch,
-                );
+                if opts.conserve_momentum {
+                    self.self_collide_conserving(
+                        &mut p,
+                        &w,
+                        &pairs,
+                        Some(x.as_slice()),
+                        opts.friction,
+                        &mut scratch,
+                    );
+                } else {
+                    self.self_collide(
+                        &mut p,
+                        &w,
+                        &pairs,
+                        Some(x.as_slice()),
+                        opts.friction,
+                        opts.mass_weighted_contacts,
+                        &mut scratch,
+                    );
+                }
             }
             if !capsules.is_empty() {
                 let (lo, hi) = bounds(&p);
@@ -568,6 +590,117 @@ impl Model {
             }
         }
     }
+
+    /// The vertices a collision point stands for and their barycentric weights: a vertex
+    /// itself, or a triangle centroid's three vertices at a third each.
+    fn point_vertices(&self, k: usize) -> ([usize; 3], [f64; 3], usize) {
+        let n = self.n();
+        if k < n {
+            ([k, 0, 0], [1.0, 0.0, 0.0], 1)
+        } else {
+            (self.triangles[k - n], [1.0 / 3.0; 3], 3)
+        }
+    }
+
+    /// Pushes apart the pairs closer than the thickness (with position-based Coulomb friction
+    /// when `x_prev` and `friction` are given, as in `self_collide`), each pair projected as a
+    /// constraint on the vertices it involves: vertex v of either point moves by
+    /// `w_v b_v / W` of the pair's correction, with b_v its barycentric weight in the point
+    /// and `W = sum w b^2` over both points' vertices, so that a pair moves no momentum
+    /// (sum of m_v dx_v is zero; a held vertex, w = 0, takes none and its partner all). A
+    /// vertex in several touching pairs would overshoot (Jacobi); every pair's correction is
+    /// scaled by one over the largest number of touching pairs among its vertices, which
+    /// keeps each pair's correction balanced. `self_collide` averages per point and per
+    /// vertex instead, and moves a centroid's push onto each of its three vertices whole:
+    /// the two sides of a pair are then divided by different counts, and the pass shifts
+    /// free cloth by up to several times what gravity does in a substep.
+    fn self_collide_conserving(
+        &self,
+        p: &mut [Vec3],
+        w: &[f64],
+        pairs: &[(usize, usize)],
+        x_prev: Option<&[Vec3]>,
+        friction: Option<(f64, f64)>,
+        sc: &mut Scratch,
+    ) {
+        let n = p.len();
+        self.collision_points(p, &mut sc.q);
+        let with_friction = match (x_prev, friction) {
+            (Some(x0), Some(_)) => {
+                self.collision_points(x0, &mut sc.q0);
+                true
+            }
+            _ => false,
+        };
+        let t = self.thickness;
+        // First pass: the touching pairs, their corrections and each vertex's count.
+        sc.count.clear();
+        sc.count.resize(n, 0);
+        sc.touching.clear();
+        for &(i, j) in pairs {
+            let d = sub(sc.q[j], sc.q[i]);
+            let dist = norm(d);
+            if dist >= t {
+                continue;
+            }
+            let normal = scale(d, 1.0 / dist.max(1e-9));
+            let depth = t - dist;
+            let mut push = scale(normal, depth);
+            if with_friction {
+                let (mu_s, mu_k) = friction.unwrap_or((0.0, 0.0));
+                let rel = sub(sub(sc.q[j], sc.q0[j]), sub(sc.q[i], sc.q0[i]));
+                let tang = sub(rel, scale(normal, dot(rel, normal)));
+                let slide = norm(tang);
+                let keep = if slide <= mu_s * depth {
+                    1.0
+                } else {
+                    (mu_k * depth / slide.max(1e-12)).min(1.0)
+                };
+                push = sub(push, scale(tang, keep));
+            }
+            let (vi, bi, ni) = self.point_vertices(i);
+            let (vj, bj, nj) = self.point_vertices(j);
+            let big_w: f64 = vi[..ni]
+                .iter()
+                .zip(&bi[..ni])
+                .chain(vj[..nj].iter().zip(&bj[..nj]))
+                .map(|(&v, &b)| w[v] * b * b)
+                .sum();
+            if big_w <= 0.0 {
+                continue;
+            }
+            for &v in vi[..ni].iter().chain(&vj[..nj]) {
+                sc.count[v] += 1;
+            }
+            sc.touching.push((i, j, scale(push, 1.0 / big_w)));
+        }
+        if sc.touching.is_empty() {
+            return;
+        }
+        sc.corr.clear();
+        sc.corr.resize(n, [0.0; 3]);
+        for &(i, j, push) in &sc.touching {
+            let (vi, bi, ni) = self.point_vertices(i);
+            let (vj, bj, nj) = self.point_vertices(j);
+            let most = vi[..ni]
+                .iter()
+                .chain(&vj[..nj])
+                .map(|&v| sc.count[v])
+                .max()
+                .unwrap_or(1)
+                .max(1);
+            let push = scale(push, 1.0 / most as f64);
+            for (&v, &b) in vi[..ni].iter().zip(&bi[..ni]) {
+                sc.corr[v] = sub(sc.corr[v], scale(push, w[v] * b));
+            }
+            for (&v, &b) in vj[..nj].iter().zip(&bj[..nj]) {
+                sc.corr[v] = add(sc.corr[v], scale(push, w[v] * b));
+            }
+        }
+        for (q, c) in p.iter_mut().zip(&sc.corr) {
+            *q = add(*q, *c);
+        }
+    }
 }
 
 #[derive(Default)]
@@ -578,6 +711,8 @@ struct Scratch {
     qcorr: Vec<Vec3>,
     corr: Vec<Vec3>,
     count: Vec<usize>,
+    /// Touching pairs and their corrections over W (`self_collide_conserving`).
+    touching: Vec<(usize, usize, Vec3)>,
 }
 
 fn bounds(p: &[Vec3]) -> (Vec3, Vec3) {
@@ -866,6 +1001,45 @@ mod tests {
         let mut sc = Scratch::default();
         m.self_collide(&mut p, &[1.0; 6], &pairs, None, None, false, &mut sc);
         assert!((p[3][2] - p[0][2] - 0.01).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_conserving_contact_pass_separates_a_vertex_from_a_centroid_and_keeps_momentum() {
+        // A vertex 4 mm above the second triangle's centroid, masses unequal: one pass puts
+        // them a thickness apart, the centroid side moving by its share, and the mass-weighted
+        // sum of the corrections is zero. The averaged pass moves the whole push onto each of
+        // the centroid's vertices and shifts the centre of mass.
+        let (mut m, _) = two_triangle_layers();
+        m.inv_mass = vec![2.0, 1.0, 1.0, 1.0, 3.0, 0.5];
+        let mut start = vec![
+            [0.1, 0.1, 0.004],
+            [0.5, 0.0, 0.004],
+            [0.0, 0.5, 0.004],
+            [0.0, 0.0, 0.0],
+            [0.3, 0.0, 0.0],
+            [0.0, 0.3, 0.0],
+        ];
+        // Move the lone vertex's partners away so that only (vertex 0, centroid 7) touches.
+        start[1] = [0.6, 0.6, 0.3];
+        start[2] = [0.7, 0.6, 0.3];
+        let pairs = vec![(0, 7)];
+        let w = m.inv_mass.clone();
+        let mut sc = Scratch::default();
+        let mut p = start.clone();
+        m.self_collide_conserving(&mut p, &w, &pairs, None, None, &mut sc);
+        let centroid = scale(add(add(p[3], p[4]), p[5]), 1.0 / 3.0);
+        assert!((norm(sub(p[0], centroid)) - 0.01).abs() < 1e-12);
+        let momentum = |p: &[Vec3]| {
+            let mut s = [0.0; 3];
+            for (k, q) in p.iter().enumerate() {
+                s = add(s, scale(sub(*q, start[k]), 1.0 / w[k]));
+            }
+            s
+        };
+        assert!(norm(momentum(&p)) < 1e-15);
+        let mut q = start.clone();
+        m.self_collide(&mut q, &w, &pairs, None, None, false, &mut sc);
+        assert!(norm(momentum(&q)) > 1e-4);
     }
 
     #[test]

@@ -131,3 +131,38 @@ def test_contacts_searched_every_substep_agree_on_slow_cloth(setup):
     assert np.abs(a[0] - b[0]).max() < 1e-12
     c = k.step(x, slow, friction=(0.5, 0.4), prestabilize=True, self_collision=False)
     assert np.abs(a[0] - c[0]).max() > 1e-4  # the layers do push each other
+
+
+@pytest.mark.parametrize("friction", [None, (0.5, 0.4)])
+def test_the_conserving_contact_pass_keeps_momentum(friction):
+    # Two overlapping free sheets with no bending (its averaged Jacobi pass is not
+    # momentum-conserving), no pins, no damping: stretch constraints and a momentum-conserving
+    # contact pass leave the total momentum at what gravity gave it. The averaged pushes
+    # (conserve_momentum off, sessions 3-4) do not, which is why the trial does not use them.
+    g, n1 = _sheets()
+    model = cloth.build_model(g, bend=0.0, thickness=THICKNESS)
+    rng = np.random.default_rng(3)
+    x = np.concatenate([g.rest[:n1], g.rest[:n1] + np.array([0.011, 0.007, 0.006])])[:, [0, 2, 1]]
+    x += rng.normal(0, 0.001, x.shape)
+    v = rng.normal(0, 0.05, x.shape)
+    m = 1.0 / model.inv_mass
+    gravity = np.array([0.0, 0.0, -9.81 / 60]) * m.sum()
+    k = cloth.Kernel(model)
+
+    def momentum_error(conserve):
+        xa, va = k.step(x, v, damping=0.0, friction=friction, prestabilize=True,
+                        conserve_momentum=conserve)
+        return np.abs((m[:, None] * (va - v)).sum(0) - gravity).max(), xa
+
+    err, xa = momentum_error(True)
+    assert err < 1e-12 * np.abs(gravity).max()
+    err_averaged, _ = momentum_error(False)
+    assert err_averaged > 1e-3 * np.abs(gravity).max()
+    # And the layers were pushed apart: fewer touching pairs than without contact.
+    q = cloth.collision_points(xa, model.triangles)
+    i, j = cloth._contacts(model, xa)
+    touching = (np.linalg.norm(q[i] - q[j], axis=1) < THICKNESS).sum()
+    xn, _ = k.step(x, v, damping=0.0, self_collision=False)
+    qn = cloth.collision_points(xn, model.triangles)
+    i, j = cloth._contacts(model, xn)
+    assert touching < (np.linalg.norm(qn[i] - qn[j], axis=1) < THICKNESS).sum()

@@ -12,8 +12,11 @@ import graspsel
 from graspsel.sim import reference_pairs, scene_reference, trial
 from graspsel.sim.trial import (
     GRIP_FORCE,
+    MAX_SETTLE_STEPS,
     PAD_AREA,
+    REST_DISPLACEMENT,
     REST_SPEED,
+    SETTLE_DAMPING,
     SPEED_WINDOW,
     body_area,
     front_coverage,
@@ -22,7 +25,7 @@ from graspsel.sim.trial import (
     jaw_bite,
     motion_profile,
 )
-from graspsel.synth import garment
+from graspsel.synth import cloth, garment
 from graspsel.synth.dataset import write_dataset
 from graspsel.synth.scene import generate_scene
 
@@ -92,6 +95,48 @@ def test_settled_only_below_the_rest_bound(scene, grasps):
     assert loose.settled and loose.speed_rms < 3.0
     assert loose.settle_seconds == pytest.approx(SPEED_WINDOW / 60)
     assert loose.extra["speed_history"] == [pytest.approx(loose.speed_rms)]
+
+
+def test_the_rest_bound_and_the_wait_are_the_documented_ones():
+    # docs/synth.md: 2 mm (a camera pixel at 0.8 m) over 10 steps (1/6 s), at most 3 s.
+    assert REST_DISPLACEMENT == 0.002 and SPEED_WINDOW == 10
+    assert REST_SPEED == pytest.approx(0.012)
+    assert MAX_SETTLE_STEPS == 180
+
+
+def test_moving_at_the_time_limit_is_not_settled(scene, grasps):
+    # A bound nothing reaches: the whole wait is spent, one speed per window, settled False.
+    r = trial(scene, grasps, settle_steps=3, move_steps=8, final_steps=30, rest_speed=1e-9)
+    assert r.held == (True, True)
+    assert not r.settled and r.speed_rms >= 1e-9
+    assert r.settle_seconds == pytest.approx(30 / 60)
+    assert len(r.extra["speed_history"]) == 3
+
+
+def test_held_still_the_garment_comes_to_rest_without_gaining_energy(scene, grasps, monkeypatch):
+    # While the arms hold still, nothing does work on the garment but gravity, and damping
+    # takes energy out: its potential plus kinetic energy may not rise, and it comes to rest.
+    # With the averaged contact pushes of sessions 3-4 it rose by ~6 mJ/kg after the first
+    # second here and the garment still moved at ~1-3 cm/s after 3 s.
+    energy = []
+    step = cloth.Kernel.step
+
+    def recording(self, x, v, **kw):
+        out = step(self, x, v, **kw)
+        if kw.get("damping") == SETTLE_DAMPING:
+            m = 1.0 / self.model.inv_mass
+            energy.append(
+                (9.81 * (m * out[0][:, 2]).sum() + 0.5 * (m[:, None] * out[1] ** 2).sum())
+                / m.sum()
+            )
+        return out
+
+    monkeypatch.setattr(cloth.Kernel, "step", recording)
+    r = trial(scene, grasps, final_steps=MAX_SETTLE_STEPS, rest_speed=1e-9)
+    assert r.held == (True, True) and len(energy) == MAX_SETTLE_STEPS
+    e = np.array(energy[60:])
+    assert np.max(e - np.minimum.accumulate(e)) < 1e-3  # J/kg: 0.1 mm of height
+    assert r.extra["speed_history"][-1] < REST_SPEED / 10
 
 
 def test_arm_motions_start_and_stop_at_rest():

@@ -339,4 +339,5 @@ class ClothKernel:
         detect_every_substep: bool = False,
         mass_weighted_contacts: bool = False,
         self_collision: bool = True,
+        conserve_momentum: bool = False,
     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]: ...

@@ -194,7 +194,7 @@ impl PyClothKernel {
                         tether_table=None, clip=None, dt=1.0/60.0, substeps=5, iterations=2,
                         damping=0.02, friction=None, prestabilize=false,
                         detect_every_substep=false, mass_weighted_contacts=false,
-                        self_collision=true))]
+                        self_collision=true, conserve_momentum=false))]
     #[allow(clippy::too_many_arguments)]
     fn step<'py>(
         &self,
@@ -216,6 +216,7 @@ impl PyClothKernel {
         detect_every_substep: bool,
         mass_weighted_contacts: bool,
         self_collision: bool,
+        conserve_momentum: bool,
     ) -> PyResult<PositionsVelocities<'py>> {
         let n = self.model.n();
         let mut xs = points(&x, "x", Some(n))?;
@@ -274,6 +275,7 @@ impl PyClothKernel {
             detect_every_substep,
             mass_weighted_contacts,
             self_collision,
+            conserve_momentum,
         };
         let mut clip = clip;
         let clip_ref: Option<&mut Clip> = clip.as_deref_mut().map(|c| &mut c.inner);

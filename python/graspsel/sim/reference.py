@@ -17,8 +17,9 @@ from graspsel.labels import INNER_EDGE, OUTER_EDGE
 # method, and spans the collar from near its centre line to its side).
 REFERENCE_QUANTILES = (1 / 3, 2 / 3)
 # Bumped whenever the reference pairs or the trial they are scored with change (4: the trial
-# steps the cloth through the compiled kernel, whose float order differs from the NumPy step).
-REFERENCE_VERSION = 4
+# steps the cloth through the compiled kernel, whose float order differs from the NumPy step;
+# 5: the trial's contact pass conserves momentum, trial.CONSERVE_MOMENTUM).
+REFERENCE_VERSION = 5
 
 
 def _outward(label: np.ndarray, r: int, c: int, inner: np.ndarray) -> tuple[float, float]:

@@ -83,6 +83,15 @@ PRESTABILIZE = True
 # step (see docs/synth.md, "Scoring at rest").
 DETECT_EVERY_SUBSTEP = False
 MASS_WEIGHTED_CONTACTS = False
+# Each cloth-cloth contact is projected as a constraint on the vertices it involves (a
+# centroid's share spread over its three vertices by barycentric weight and inverse mass) and
+# relaxed per contact, so that the contact pass conserves momentum (cloth.Kernel.step's
+# conserve_momentum). Sessions 3-4 averaged the pushes per point and per vertex and moved a
+# centroid's push onto each of its vertices whole: the pass then shifted the free cloth's
+# centre of mass by 2-5 um per substep (gravity: 1.1 um), in directions that changed as contacts
+# came and went, and garments held still rose by up to 2 mm and kept moving for 4-6 s. See
+# docs/synth.md, "Scoring at rest, session 5".
+CONSERVE_MOMENTUM = True
 # The arms move along minimum-jerk profiles (zero velocity and acceleration at both ends of
 # each motion), as a robot's trajectory generator does; session 2 started and stopped them at
 # full speed, which set the hanging garment swinging.
@@ -646,6 +655,7 @@ def trial(
                 prestabilize=PRESTABILIZE,
                 detect_every_substep=DETECT_EVERY_SUBSTEP,
                 mass_weighted_contacts=MASS_WEIGHTED_CONTACTS,
+                conserve_momentum=CONSERVE_MOMENTUM,
             )
             steps_run += 1
             current[:] = target

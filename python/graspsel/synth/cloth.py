@@ -842,6 +842,7 @@ class Kernel:
         detect_every_substep: bool = False,
         mass_weighted_contacts: bool = False,
         self_collision: bool = True,
+        conserve_momentum: bool = False,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Advance the cloth one time step; the arguments are :func:`step`'s, and ``clip`` a
         :meth:`Clip.compiled` (its ``seated`` changes in place).
@@ -853,6 +854,10 @@ class Kernel:
                 their inverse masses (0 for cloth held in the jaws), as every other constraint
                 is, instead of half and half.
             self_collision: whether to resolve cloth-cloth contact.
+            conserve_momentum: project each contact on the vertices it involves (a centroid's
+                share spread over its three vertices by barycentric weight and inverse mass)
+                and relax it per contact, so that the contact pass conserves momentum (see
+                docs/synth.md, "Scoring at rest"); off, the averaged pushes of :func:`step`.
         """
         if tethers is not None and tethers.table is None:
             raise ValueError("tethers: the kernel needs the table form (make_tethers)")
@@ -868,4 +873,5 @@ class Kernel:
             friction=friction, prestabilize=prestabilize,
             detect_every_substep=detect_every_substep,
             mass_weighted_contacts=mass_weighted_contacts, self_collision=self_collision,
+            conserve_momentum=conserve_momentum,
         )
