@@ -95,6 +95,20 @@ def test_segmenter_checkpoint_round_trip_matches_the_model(trained, segmenter):
     assert probs.std(axis=(1, 2)).max() > 1e-3
 
 
+def test_segmenter_flip_averages_the_frame_and_its_mirror(trained, ckpt, segmenter):
+    model, _ = trained
+    rgb, depth_mm = frame()  # 45x70: padded, so a mirror taken after padding would differ
+    flipped = Segmenter.from_checkpoint(ckpt, device="cpu", flip=True)
+    mask, probs = flipped.predict(rgb, depth_mm, depth_scale=0.001, return_probs=True)
+    plain = reference_probs(model, rgb, depth_mm * 0.001, NORM)
+    mirror = reference_probs(model, rgb[:, ::-1], depth_mm[:, ::-1] * 0.001, NORM)[:, :, ::-1]
+    np.testing.assert_allclose(probs, (plain + mirror) / 2, atol=1e-5)
+    assert np.array_equal(mask, probs.argmax(0))
+    # The model is not mirror-symmetric, so the average is not the plain prediction.
+    assert np.abs(probs - plain).max() > 1e-3
+    assert not segmenter.flip and flipped.flip
+
+
 def test_segmenter_checkpoint_contents(ckpt):
     data = load_checkpoint(ckpt)
     assert data["format"] == "graspsel-checkpoint" and data["version"] == 1

@@ -103,6 +103,45 @@ def test_eval_json_matches_segmenter(data, trained, tmp_path, capsys):
     assert np.array_equal(np.array(saved["confusion_matrix"]), cm.matrix)
 
 
+def test_eval_flip_matches_the_flipping_segmenter(data, trained, capsys):
+    capsys.readouterr()
+    assert cli(["eval", "--checkpoint", str(trained / "best.pt"), "--data", str(data),
+                "--json", "--flip"]) == 0
+    scores = json.loads(capsys.readouterr().out)
+    cm = segmenter_confusion(trained / "best.pt", data, flip=True)
+    assert scores["pixel_accuracy"] == pytest.approx(cm.pixel_accuracy(), abs=1e-12)
+    assert scores["miou"] == pytest.approx(cm.miou(), abs=1e-12)
+
+
+def test_evaluate_flip_averages_each_frame_with_its_mirror():
+    from graspsel.train.loop import evaluate
+
+    # A model that is not mirror-symmetric (a pointwise one would give its own mirror back):
+    # class 1 where red plus a tilt along the column index exceeds 0.5. The frame's 20 columns
+    # are padded to 32: a mirror of the padded frame would put the pixels in other columns.
+    h, w = 3, 20
+    red = (torch.arange(w, dtype=torch.float32) / (w - 1)) ** 2
+    rgb = torch.zeros(1, 3, h, w)
+    rgb[:, 0] = red
+    label = torch.ones(1, h, w, dtype=torch.long)
+
+    def model(x, depth):
+        tilt = 0.05 * (torch.arange(x.shape[-1], dtype=torch.float32) - 10)
+        return torch.stack([torch.zeros_like(x[:, 0]), x[:, 0] - 0.5 + tilt], dim=1)
+
+    batch = [{"rgb": rgb, "depth": torch.ones(1, 1, h, w), "label": label}]
+    plain = evaluate(model, batch, torch.device("cpu"), 2, rgb_fill=(0, 0, 0))
+    flipped = evaluate(model, batch, torch.device("cpu"), 2, rgb_fill=(0, 0, 0), flip=True)
+    x = np.arange(w)
+    r = red.numpy()
+    p_plain = 1 / (1 + np.exp(-(r - 0.5 + 0.05 * (x - 10))))
+    p_mirror = 1 / (1 + np.exp(-(r - 0.5 + 0.05 * (w - 1 - x - 10))))
+    expect_plain = int((p_plain > 0.5).sum()) * h
+    expect_flip = int(((p_plain + p_mirror) / 2 > 0.5).sum()) * h
+    assert expect_plain != expect_flip
+    assert plain.matrix[1, 1] == expect_plain and flipped.matrix[1, 1] == expect_flip
+
+
 def test_eval_grasps_match_select_on_segmenter_predictions(data, trained, capsys):
     import cv2
 

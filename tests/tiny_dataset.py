@@ -73,16 +73,16 @@ def train_tiny(data: Path, out: Path, *overrides: str, resume: Path | None = Non
     return main(config, data, out, resume=resume)
 
 
-def segmenter_confusion(checkpoint: Path, data: Path, split: str = "test"):
-    """The confusion matrix of a checkpoint's ``Segmenter`` on a split's raw PNGs: the
-    inference path a user takes, to check what training and the runners report."""
+def segmenter_confusion(checkpoint: Path, data: Path, split: str = "test", flip: bool = False):
+    """The confusion matrix of a checkpoint's ``Segmenter`` (with ``flip``) on a split's raw
+    PNGs: the inference path a user takes, to check what training and the runners report."""
     import cv2
 
     from graspsel.data.folder import read_frame, read_split
     from graspsel.metrics import ConfusionMatrix
     from graspsel.segmenter import Segmenter
 
-    seg = Segmenter.from_checkpoint(checkpoint, device="cpu")
+    seg = Segmenter.from_checkpoint(checkpoint, device="cpu", flip=flip)
     cm = ConfusionMatrix(4)
     for name in read_split(data, split):
         sample, meta = read_frame(data, name)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Dict, Mapping, Tuple, Union, cast
+from typing import Any, Callable, Dict, Mapping, Tuple, Union, cast
 
 import numpy as np
 import torch
@@ -14,7 +14,13 @@ from torch import Tensor, nn
 from graspsel.checkpoint import load_checkpoint, validate_normalization
 from graspsel.models import create
 
-__all__ = ["DEFAULT_WEIGHTS", "NormalizedModel", "Segmenter", "default_weights_path"]
+__all__ = [
+    "DEFAULT_WEIGHTS",
+    "NormalizedModel",
+    "Segmenter",
+    "class_probabilities",
+    "default_weights_path",
+]
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -89,6 +95,34 @@ class NormalizedModel(nn.Module):
         return self.model(rgb_n, depth_n)
 
 
+def class_probabilities(
+    forward: Callable[[Tensor, Tensor | None], Tensor],
+    rgb: Tensor,
+    depth: Tensor | None,
+    *,
+    flip: bool = False,
+) -> Tensor:
+    """Softmax class probabilities ``(N, C, H, W)`` of ``forward(rgb, depth)``; with ``flip``,
+    the mean of the frame's and its mirror image's (test-time flip averaging).
+
+    The mirror is taken of the unpadded frame and ``forward`` pads it, so both passes see the
+    feature grid aligned with the image as in training. Training flips frames left-right, so
+    the mirrored frame is as likely an input as the frame itself; averaging the two halves the
+    variance of the thin collar bands' borders, at twice the cost (``docs/model-card.md``).
+
+    Args:
+        forward: ``(rgb, depth) -> logits`` at the frame's size.
+        rgb: ``(N, 3, H, W)``.
+        depth: ``(N, D, H, W)`` or None.
+        flip: also run the mirrored frame and average.
+    """
+    probs = torch.softmax(forward(rgb, depth).float(), dim=1)
+    if flip:
+        mirrored = forward(rgb.flip(-1), None if depth is None else depth.flip(-1))
+        probs = (probs + torch.softmax(mirrored.float(), dim=1).flip(-1)) / 2
+    return probs
+
+
 def _pick_device(device: Union[str, torch.device, None]) -> torch.device:
     if device is None:
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -110,6 +144,8 @@ class Segmenter:
         pad_multiple: inputs are padded on the bottom and right to a multiple of this (the
             encoder's output stride), with the mean colour and "no depth", so that the feature
             grid lines up with the image as in training; 1 turns padding off.
+        flip: average the class probabilities of each frame and its mirror image (twice the
+            time; a little more accurate on thin collar bands, ``docs/model-card.md``).
     """
 
     def __init__(
@@ -119,6 +155,7 @@ class Segmenter:
         *,
         device: Union[str, torch.device, None] = None,
         pad_multiple: int = 16,
+        flip: bool = False,
     ) -> None:
         if pad_multiple < 1:
             raise ValueError(f"pad_multiple must be at least 1, got {pad_multiple}")
@@ -128,6 +165,7 @@ class Segmenter:
             raise ValueError("a uint8 label mask holds at most 256 classes")
         self.normalization: Dict[str, Any] = validate_normalization(normalization)
         self.pad_multiple = pad_multiple
+        self.flip = bool(flip)
 
     @classmethod
     def from_checkpoint(
@@ -136,6 +174,7 @@ class Segmenter:
         device: Union[str, torch.device, None] = None,
         *,
         pad_multiple: int = 16,
+        flip: bool = False,
     ) -> Segmenter:
         """Build the checkpoint's model, load its weights and its normalisation.
 
@@ -143,6 +182,7 @@ class Segmenter:
             path: a file written by ``graspsel.checkpoint.save_checkpoint``.
             device: as for :class:`Segmenter`.
             pad_multiple: as for :class:`Segmenter`.
+            flip: as for :class:`Segmenter`.
         """
         data = load_checkpoint(path, map_location="cpu")
         model = create(data["model"]["name"], **data["model"]["kwargs"])
@@ -153,11 +193,16 @@ class Segmenter:
                 f"{os.fspath(path)!r}: the state dict does not fit model "
                 f"{data['model']['name']!r} with {data['model']['kwargs']}: {exc}"
             ) from None
-        return cls(model, data["normalization"], device=device, pad_multiple=pad_multiple)
+        return cls(model, data["normalization"], device=device, pad_multiple=pad_multiple,
+                   flip=flip)
 
     @classmethod
     def default(
-        cls, device: Union[str, torch.device, None] = None, *, pad_multiple: int = 16
+        cls,
+        device: Union[str, torch.device, None] = None,
+        *,
+        pad_multiple: int = 16,
+        flip: bool = False,
     ) -> Segmenter:
         """The model shipped with graspsel (trained on synthetic scenes only, see
         ``docs/model-card.md``).
@@ -165,6 +210,7 @@ class Segmenter:
         Args:
             device: as for :class:`Segmenter`.
             pad_multiple: as for :class:`Segmenter`.
+            flip: as for :class:`Segmenter`.
 
         Raises:
             FileNotFoundError: the installation carries no shipped model file.
@@ -175,7 +221,7 @@ class Segmenter:
                 f"the shipped model {str(path)!r} is missing from this graspsel installation; "
                 "use Segmenter.from_checkpoint(PATH) with a checkpoint of your own"
             )
-        return cls.from_checkpoint(path, device=device, pad_multiple=pad_multiple)
+        return cls.from_checkpoint(path, device=device, pad_multiple=pad_multiple, flip=flip)
 
     @property
     def num_classes(self) -> int:
@@ -267,8 +313,7 @@ class Segmenter:
         else:
             depth_t = self._depth_tensor(depth, size, depth_scale)
         with torch.inference_mode():
-            logits = self._logits(rgb_t, depth_t)
-            probs = torch.softmax(logits[0], dim=0)
+            probs = class_probabilities(self._logits, rgb_t, depth_t, flip=self.flip)[0]
             labels = probs.argmax(dim=0).to(torch.uint8)
         mask = labels.cpu().numpy()
         if return_probs:

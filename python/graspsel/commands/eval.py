@@ -27,6 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also run graspsel.select on every predicted mask and on the labels: "
                    "frames with two grasps, and grasps within 3 px of a labelled outer edge "
                    "(folder datasets with depth)")
+    p.add_argument("--flip", action="store_true",
+                   help="average each frame's class probabilities with its mirror image's "
+                   "(test-time flip averaging, as Segmenter(flip=True); twice the time)")
     p.add_argument("--out", help="folder for confusion.png and metrics.json")
     p.add_argument("--device", help="torch device (default: CUDA if available)")
     p.set_defaults(func=run)
@@ -38,14 +41,14 @@ def run(args: argparse.Namespace) -> int:
 
     scores, cm, names, frames = evaluate_checkpoint(
         args.checkpoint, args.data, args.split, data_format=args.format, device=args.device,
-        grasps=args.grasps)
+        grasps=args.grasps, flip=args.flip)
     tally = scores.get("grasps")
     if args.out:
         out = Path(args.out)
         cm.save_png(out / "confusion.png", names)
         write_json(out / "metrics.json", {**scores, "checkpoint": str(args.checkpoint),
                                           "data": str(args.data), "split": args.split,
-                                          "frames": frames,
+                                          "frames": frames, "flip": args.flip,
                                           "confusion_matrix": cm.matrix.tolist()})
     if args.json:
         # Classes absent from both prediction and labels have IoU None, so strict JSON holds.

@@ -422,6 +422,7 @@ def evaluate(
     pad_multiple: int = 16,
     rgb_fill: Any = (0.485, 0.456, 0.406),
     on_frame: Callable[[dict[str, Any], Tensor], None] | None = None,
+    flip: bool = False,
 ) -> ConfusionMatrix:
     """Segment every frame of ``loader`` at its full size and count a confusion matrix (summed
     over processes under torch.distributed).
@@ -440,23 +441,33 @@ def evaluate(
         rgb_fill: the padding colour in [0, 1].
         on_frame: called with each batch and its predicted class indices (N, H, W), e.g. to
             score the grasps the predictions give (``graspsel eval --grasps``).
+        flip: average each frame's class probabilities with its mirror image's, as
+            ``Segmenter(flip=True)`` does (``graspsel.segmenter.class_probabilities``).
     """
+    from graspsel.segmenter import class_probabilities
+
     was_training = model.training if isinstance(model, nn.Module) else False
     if isinstance(model, nn.Module):
         model.eval()
     cm = ConfusionMatrix(num_classes, IGNORE_INDEX)
     fill = torch.tensor(list(rgb_fill), dtype=torch.float32, device=device).view(1, 3, 1, 1)
-    for batch in loader:
-        rgb = batch["rgb"].to(device)
-        depth = batch["depth"].to(device)
-        label = batch["label"].to(device)
+
+    def padded(rgb: Tensor, depth: Tensor) -> Tensor:
         h, w = rgb.shape[-2:]
         ph, pw = -h % pad_multiple, -w % pad_multiple
         if ph or pw:
             rgb = nn.functional.pad(rgb - fill, (0, pw, 0, ph)) + fill
             depth = nn.functional.pad(depth, (0, pw, 0, ph))
-        logits = model(rgb, depth)[..., :h, :w]
-        pred = logits.argmax(1)
+        return model(rgb, depth)[..., :h, :w]
+
+    for batch in loader:
+        rgb = batch["rgb"].to(device)
+        depth = batch["depth"].to(device)
+        label = batch["label"].to(device)
+        if flip:
+            pred = class_probabilities(padded, rgb, depth, flip=True).argmax(1)
+        else:
+            pred = padded(rgb, depth).argmax(1)
         cm.update(pred, label)
         if on_frame is not None:
             on_frame(batch, pred)
@@ -473,6 +484,7 @@ def evaluate_checkpoint(
     data_format: str | None = None,
     device: str | None = None,
     grasps: bool = False,
+    flip: bool = False,
 ) -> tuple[dict[str, Any], ConfusionMatrix, list[str], int]:
     """Score a checkpoint on a dataset split as ``graspsel eval`` does: the checkpoint's model,
     normalisation and recipe sections (dataset format, modality, resize), every frame at full
@@ -486,6 +498,7 @@ def evaluate_checkpoint(
         device: torch device (default CUDA if available).
         grasps: also count the grasps ``graspsel.select`` finds on each predicted mask and on
             the labels (:class:`graspsel.metrics.GraspTally`, under ``scores["grasps"]``).
+        flip: test-time flip averaging (:func:`evaluate`).
 
     Returns:
         (scores as ``ConfusionMatrix.to_dict``, the confusion matrix, class names, frames).
@@ -519,7 +532,7 @@ def evaluate_checkpoint(
                                          num_workers=config["data"]["workers"])
     on_frame, tally = _grasp_counter(dataset, config) if grasps else (None, None)
     cm = evaluate(net, loader, dev, num_classes, pad_multiple=config["eval"]["pad_multiple"],
-                  rgb_fill=ckpt["normalization"]["rgb_mean"], on_frame=on_frame)
+                  rgb_fill=ckpt["normalization"]["rgb_mean"], on_frame=on_frame, flip=flip)
     names = class_names_of(config, dataset)
     scores = cm.to_dict(names)
     if tally is not None:
