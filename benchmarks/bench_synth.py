@@ -239,6 +239,9 @@ def trial_timing(scenes: int, baseline: Path, size: tuple[int, int], repeats: in
             ):
                 counts[key] = 0
                 mod.step = counting(step, key)
+                # Each trial builds the kernel wrapper of its own cloth module (the model
+                # caches one, and the two modules' wrappers may take different options).
+                s.state.model._kernel = None
                 try:
                     t0 = time.process_time()
                     r = fn(s, g)

@@ -67,21 +67,22 @@ MAX_SETTLE_STEPS = 180
 # Damping per step while the arms hold still at the end (air drag on a hanging garment): the
 # rest state is scored, not the swing.
 SETTLE_DAMPING = 0.1
-# Contact between cloth layers in the trial (the options of cloth.Kernel.step, which always
-# averages the pushes). Coulomb friction, static and
-# kinetic, of woven cotton on cotton (measured fabric-on-fabric coefficients lie around
-# 0.3-0.6): layers resting on each other stick instead of creeping. The contact pushes are
-# averaged per vertex (a vertex stands for itself and up to ~6 triangle centroids; summing
-# their pushes overshot by that factor), and the overlap a substep starts with is removed
-# without turning into velocity (pre-stabilisation). Session 2 had none of these, and a
-# velocity damping of touching vertices instead (0.1 per substep, now none): its
-# garments crept at 2-5 cm/s for seconds after the arms stopped, driven by the contact pushes
+# Contact between cloth layers in the trial (the options of cloth.Kernel.step). Coulomb
+# friction, static and kinetic, of woven cotton on cotton (measured fabric-on-fabric
+# coefficients lie around 0.3-0.6): layers resting on each other stick instead of creeping.
+# The overlap a substep starts with is removed without turning into velocity
+# (pre-stabilisation). How a contact's push reaches the vertices: CONSERVE_MOMENTUM below
+# (sessions 3-4 averaged the pushes per vertex: a vertex stands for itself and up to ~6
+# triangle centroids, and summing their pushes overshot by that factor). Session 2 had none
+# of these, and a velocity damping of touching vertices instead (0.1 per substep, now none):
+# its garments crept at 2-5 cm/s for seconds after the arms stopped, driven by the contact pushes
 # (with self-collision off, the same garments came to rest within about 1 s).
 CLOTH_FRICTION: tuple[float, float] | None = (0.5, 0.4)
 PRESTABILIZE = True
 # Search cloth-cloth contacts in every substep (on the positions it predicts), not once per
 # step (see docs/synth.md, "Scoring at rest").
 DETECT_EVERY_SUBSTEP = False
+# (Only for the averaged pushes; the momentum-conserving pass weighs by inverse mass anyway.)
 MASS_WEIGHTED_CONTACTS = False
 # Each cloth-cloth contact is projected as a constraint on the vertices it involves (a
 # centroid's share spread over its three vertices by barycentric weight and inverse mass) and
@@ -90,7 +91,7 @@ MASS_WEIGHTED_CONTACTS = False
 # centroid's push onto each of its vertices whole: the pass then shifted the free cloth's
 # centre of mass by 2-5 um per substep (gravity: 1.1 um), in directions that changed as contacts
 # came and went, and garments held still rose by up to 2 mm and kept moving for 4-6 s. See
-# docs/synth.md, "Scoring at rest, session 5".
+# docs/synth.md, "The trial in session 5".
 CONSERVE_MOMENTUM = True
 # The arms move along minimum-jerk profiles (zero velocity and acceleration at both ends of
 # each motion), as a robot's trajectory generator does; session 2 started and stopped them at
