@@ -52,8 +52,9 @@ BASE_DATA = ROOT / "out" / "data" / "synth480v2"
 EXTRA_SEED = 3
 EXTRA_COUNT = 200
 # Where the trial evaluation (benchmarks/trial_eval.py --scenes 100 --out out/sim/eval100v5,
-# the kernel trial with momentum-conserving contacts: reference version 5) caches each scene's best-pair reference; the
-# experiments read it (and add to it) rather than run the reference pairs again.
+# the kernel trial with momentum-conserving contacts: reference version 5) caches each scene's
+# best-pair reference; the experiments read it (and add to it) rather than run the reference
+# pairs again.
 REFERENCE_CACHE = ROOT / "out" / "sim" / "eval100v5" / "reference"
 RECIPE = "training/configs/experiments-bifcnet.yaml"
 THRESHOLDS = (0.8, 0.9, 0.95)
@@ -878,6 +879,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--summary-only", action="store_true", help="run nothing, summarise")
     ap.add_argument("--scenes-only", action="store_true",
                     help="only generate and cache the held-out scenes 0..trials-1")
+    ap.add_argument("--data-only", action="store_true",
+                    help="only link the experiments' dataset folder (generating the 200 extra "
+                    "scenes of the 450-image split) and print its path")
     ap.add_argument("--write-docs", action="store_true",
                     help="write the table into docs/experiments.md and the plot to docs/img/")
     args = ap.parse_args(argv)
@@ -888,6 +892,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     def log(line: str) -> None:
         print(f"{time.strftime('%H:%M:%S')} {line}", file=sys.stderr, flush=True)
 
+    if args.data_only:
+        print(prepare_data(out, extra=True, size=args.size, log=log))
+        return 0
     if args.scenes_only:
         for i in range(args.trials):
             load_scene(i, args.size, out / "scenes")

@@ -225,6 +225,14 @@ def test_paper_recipes():
         "nyudv2", "hha", 300)
 
 
+def test_every_recipe_loads_and_the_shipped_stages_build_one_model():
+    configs = sorted((ROOT / "training" / "configs").glob("*.yaml"))
+    loaded = {p.stem: C.load_config(p) for p in configs}  # each passes the schema
+    stages = [loaded[n]["model"] for n in ("cpu-synthetic", "cpu-synthetic-stage2",
+                                           "cpu-synthetic-stage3")]
+    assert stages[0] == stages[1] == stages[2]
+
+
 def test_cli_errors_are_one_line(data, tmp_path, capsys):
     assert cli(["train", "--config", str(TINY), "--data", str(tmp_path / "none"),
                 "--out", str(tmp_path / "r")]) == 2
