@@ -104,6 +104,8 @@ class Row:
         needs: select options that must exist for the row to run (others' work in progress).
         pick: rank of the grasp used per side when the selection returns ranked candidates
             (top_k rows: 1 is the second best, as if the robot's IK rejected the first).
+        flip: the masks are the mean of each frame's and its mirror image's class
+            probabilities (``Segmenter(flip=True)``); mIoU and PA are scored the same way.
         paper: the paper's (mIoU %, PA %, success %) or None.
         same_as: a row whose model and trials this row shares (the paper repeats its main
             model in several tables).
@@ -118,6 +120,7 @@ class Row:
     pipeline: Mapping[str, Any] = field(default_factory=dict)
     needs: tuple[str, ...] = ()
     pick: int = 0
+    flip: bool = False
     paper: tuple[float | None, float | None, float] | None = None
     same_as: str | None = None
 
@@ -148,6 +151,8 @@ ROWS = [
         "pipeline", "shipped", pipeline={"min_outer_prob": 0.5}),
     Row("B-prob-0.8", "beyond", "shipped BiFCNet + selection, outer-edge prob >= 0.8",
         "pipeline", "shipped", pipeline={"min_outer_prob": 0.8}),
+    Row("B-flip", "beyond", "shipped BiFCNet (masks averaged with the mirror image's) + selection",
+        "pipeline", "shipped", flip=True),
     Row("L-labels", "reference", "selection rule on the exact labels (no model)", "labels",
         None),
 ]
@@ -336,17 +341,23 @@ def train_regression(out: Path, base: Path = BASE_DATA, log: Any = print) -> Pat
                            val_names=test, threads=1, log=log, **REGRESSION)
 
 
-def segmentation_metrics(ckpt: Path, data: Path, out: Path) -> dict[str, Any]:
-    """mIoU, PA and per-class IoU of a checkpoint on data's test split, as `graspsel eval`
-    scores it (``graspsel.train.loop.evaluate_checkpoint``), cached per checkpoint hash."""
+def _metrics_cache(ckpt: Path, out: Path, flip: bool) -> Path:
+    return out / "segmentation" / f"{file_sha(ckpt)}{'-flip' if flip else ''}.json"
+
+
+def segmentation_metrics(ckpt: Path, data: Path, out: Path, flip: bool = False
+                         ) -> dict[str, Any]:
+    """mIoU, PA and per-class IoU of a checkpoint on data's test split, as `graspsel eval
+    [--flip]` scores it (``graspsel.train.loop.evaluate_checkpoint``), cached per checkpoint
+    hash."""
     from graspsel.io import write_json
 
-    cache = out / "segmentation" / f"{file_sha(ckpt)}.json"
+    cache = _metrics_cache(ckpt, out, flip)
     if cache.exists():
         return json.loads(cache.read_text())
     from graspsel.train.loop import evaluate_checkpoint
 
-    metrics, _, _, frames = evaluate_checkpoint(ckpt, data, "test", device="cpu")
+    metrics, _, _, frames = evaluate_checkpoint(ckpt, data, "test", device="cpu", flip=flip)
     metrics.update(frames=frames, checkpoint=str(ckpt), data=str(data))
     write_json(cache, metrics)
     return metrics
@@ -408,13 +419,14 @@ class CachedSegmenter:
 _WORKER: dict[str, Any] = {}
 
 
-def _segmenter(ckpt: Path, out: Path) -> CachedSegmenter:
-    key = f"seg:{ckpt}"
+def _segmenter(ckpt: Path, out: Path, flip: bool = False) -> CachedSegmenter:
+    key = f"seg:{ckpt}:{flip}"
     if key not in _WORKER:
         from graspsel.segmenter import Segmenter
 
-        seg = Segmenter.from_checkpoint(ckpt, device="cpu")
-        _WORKER[key] = CachedSegmenter(seg, out / "masks" / file_sha(ckpt))
+        seg = Segmenter.from_checkpoint(ckpt, device="cpu", flip=flip)
+        folder = out / "masks" / (file_sha(ckpt) + ("-flip" if flip else ""))
+        _WORKER[key] = CachedSegmenter(seg, folder)
     return _WORKER[key]
 
 
@@ -460,7 +472,7 @@ def row_grasps(row: Row, scene: Any, ckpt: Path | None, out: Path) -> tuple[list
         depth_m = scene.depth.astype(np.float32) * np.float32(0.001)
         return regressed_grasps(_regressor(ckpt), scene.rgb, depth_m, camera=scene.camera,
                                 T_base_camera=scene.T_base_camera), info
-    seg = _segmenter(ckpt, out)
+    seg = _segmenter(ckpt, out, row.flip)
     seg.scene = f"{seed}_{scene.label.shape[0]}x{scene.label.shape[1]}"
     if row.grasps == "random":
         mask = seg.predict(scene.rgb, scene.depth.astype(np.float32) * np.float32(0.001))
@@ -551,6 +563,8 @@ def row_identity(row: Row, ckpt: Path | None, trials: str, size: Sequence[int],
     spec = {"grasps": row.grasps, "select": dict(row.select), "pipeline": dict(row.pipeline),
             "pick": row.pick, "model": file_sha(ckpt) if ckpt else None, "physics": trials,
             "size": list(size), "trial_kwargs": dict(trial_kwargs or {})}
+    if row.flip:  # only then, so that the other rows' lines keep their identities
+        spec["flip"] = True
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -924,9 +938,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         trained = row.model not in RECIPES or recipe_finished(row.model, out)
         if ckpt is not None and row.grasps != "regression" and ckpt.exists() and trained:
             eval_data = data if row.model in RECIPES else BASE_DATA
-            seg[row.name] = (segmentation_metrics(ckpt, eval_data, out)
+            seg[row.name] = (segmentation_metrics(ckpt, eval_data, out, row.flip)
                              if not args.summary_only
-                             else _cached_metrics(ckpt, out))
+                             else _cached_metrics(ckpt, out, row.flip))
         ok = ckpt is None or (ckpt.exists() and trained)
         if row.same_as is None and ok and all(select_has(o) for o in row.needs):
             runnable.append(row)
@@ -953,8 +967,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _cached_metrics(ckpt: Path, out: Path) -> dict | None:
-    cache = out / "segmentation" / f"{file_sha(ckpt)}.json"
+def _cached_metrics(ckpt: Path, out: Path, flip: bool = False) -> dict | None:
+    cache = _metrics_cache(ckpt, out, flip)
     return json.loads(cache.read_text()) if cache.exists() else None
 
 

@@ -184,6 +184,9 @@ def test_rows_are_picked_by_name_or_table():
     assert all(r.paper is not None for r in ex.ROWS if r.table in ("III", "IV", "V"))
     assert all(r.same_as in by for r in ex.ROWS if r.same_as)
     assert all(r.model in ex.RECIPES for r in ex.ROWS if r.table in ("III", "IV"))
+    # The flip row's trial lines are its own, not V-select's.
+    assert ex.row_identity(by["B-flip"], None, "v", (4, 4), None) != ex.row_identity(
+        by["V-select"], None, "v", (4, 4), None)
 
 
 def test_select_options_are_detected():
@@ -225,6 +228,11 @@ def test_a_recipe_trains_with_graspsel_train_once_and_is_scored(tmp_path, monkey
     cm = segmenter_confusion(best, data)
     assert m["pixel_accuracy"] == pytest.approx(cm.pixel_accuracy(), abs=1e-9)
     assert m["miou"] == pytest.approx(cm.miou(), abs=1e-9)
+    # The flip row's scores: the flipping Segmenter's, cached apart from the plain ones.
+    mf = ex.segmentation_metrics(best, data, out, flip=True)
+    cmf = segmenter_confusion(best, data, flip=True)
+    assert mf["pixel_accuracy"] == pytest.approx(cmf.pixel_accuracy(), abs=1e-9)
+    assert ex._metrics_cache(best, out, True) != ex._metrics_cache(best, out, False)
 
     def no_run(*a, **k):
         raise AssertionError("a finished model or a cached score ran a command again")
@@ -232,6 +240,7 @@ def test_a_recipe_trains_with_graspsel_train_once_and_is_scored(tmp_path, monkey
     monkeypatch.setattr(ex.subprocess, "run", no_run)
     assert ex.train_recipe("tiny", out, data, log=lambda _s: None) == best
     assert ex.segmentation_metrics(best, data, out) == m
+    assert ex.segmentation_metrics(best, data, out, flip=True) == mf
 
 
 def test_a_half_trained_recipe_is_resumed_not_taken_for_finished(tmp_path, monkeypatch):
