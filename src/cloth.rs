@@ -542,19 +542,14 @@ impl Model {
             } else {
                 (0.5, 0.5)
             };
-            let mut push = scale(normal, depth);
-            if with_friction {
-                let (mu_s, mu_k) = friction.unwrap_or((0.0, 0.0));
-                let rel = sub(sub(sc.q[j], sc.q0[j]), sub(sc.q[i], sc.q0[i]));
-                let tang = sub(rel, scale(normal, dot(rel, normal)));
-                let slide = norm(tang);
-                let keep = if slide <= mu_s * depth {
-                    1.0
-                } else {
-                    (mu_k * depth / slide.max(1e-12)).min(1.0)
-                };
-                push = sub(push, scale(tang, keep));
-            }
+            let push = contact_push(
+                &sc.q,
+                &sc.q0,
+                (i, j),
+                normal,
+                depth,
+                friction.filter(|_| with_friction),
+            );
             sc.qcorr[j] = add(sc.qcorr[j], scale(push, share_j));
             sc.qcorr[i] = sub(sc.qcorr[i], scale(push, share_i));
             if share_i > 0.0 {
@@ -645,19 +640,14 @@ impl Model {
             }
             let normal = scale(d, 1.0 / dist.max(1e-9));
             let depth = t - dist;
-            let mut push = scale(normal, depth);
-            if with_friction {
-                let (mu_s, mu_k) = friction.unwrap_or((0.0, 0.0));
-                let rel = sub(sub(sc.q[j], sc.q0[j]), sub(sc.q[i], sc.q0[i]));
-                let tang = sub(rel, scale(normal, dot(rel, normal)));
-                let slide = norm(tang);
-                let keep = if slide <= mu_s * depth {
-                    1.0
-                } else {
-                    (mu_k * depth / slide.max(1e-12)).min(1.0)
-                };
-                push = sub(push, scale(tang, keep));
-            }
+            let push = contact_push(
+                &sc.q,
+                &sc.q0,
+                (i, j),
+                normal,
+                depth,
+                friction.filter(|_| with_friction),
+            );
             let (vi, bi, ni) = self.point_vertices(i);
             let (vj, bj, nj) = self.point_vertices(j);
             let big_w: f64 = vi[..ni]
@@ -713,6 +703,33 @@ struct Scratch {
     count: Vec<usize>,
     /// Touching pairs and their corrections over W (`self_collide_conserving`).
     touching: Vec<(usize, usize, Vec3)>,
+}
+
+/// The correction that separates contact `(i, j)` (points `q`, unit `normal` from i to j,
+/// overlap `depth`), less the sliding that Coulomb friction holds back: the relative tangential
+/// motion since `q0` is undone whole while it is within `mu_s * depth` (static), else by at
+/// most `mu_k * depth` (kinetic). Both contact passes share it, so their friction is one law.
+fn contact_push(
+    q: &[Vec3],
+    q0: &[Vec3],
+    (i, j): (usize, usize),
+    normal: Vec3,
+    depth: f64,
+    friction: Option<(f64, f64)>,
+) -> Vec3 {
+    let push = scale(normal, depth);
+    let Some((mu_s, mu_k)) = friction else {
+        return push;
+    };
+    let rel = sub(sub(q[j], q0[j]), sub(q[i], q0[i]));
+    let tang = sub(rel, scale(normal, dot(rel, normal)));
+    let slide = norm(tang);
+    let keep = if slide <= mu_s * depth {
+        1.0
+    } else {
+        (mu_k * depth / slide.max(1e-12)).min(1.0)
+    };
+    sub(push, scale(tang, keep))
 }
 
 fn bounds(p: &[Vec3]) -> (Vec3, Vec3) {
