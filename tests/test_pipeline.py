@@ -139,7 +139,7 @@ def test_a_checkpoint_path_is_loaded(tmp_path, tiny):
 def test_without_a_shipped_model_the_error_says_so(monkeypatch):
     from graspsel.segmenter import Segmenter
 
-    def missing(device=None):
+    def missing(device=None, flip=False):
         raise FileNotFoundError("python/graspsel/weights/bifcnet-synthetic.pt")
 
     monkeypatch.setattr(Segmenter, "default", staticmethod(missing), raising=False)
@@ -425,6 +425,7 @@ def test_grasp_command_with_a_checkpoint(tmp_path, scene, tiny, capsys):
 
     from graspsel import cli
     from graspsel.checkpoint import default_normalization, save_checkpoint
+    from graspsel.segmenter import Segmenter
 
     model = tiny.module.model
     ckpt = save_checkpoint(tmp_path / "m.pt", model_name=model.registry_name,
@@ -436,6 +437,12 @@ def test_grasp_command_with_a_checkpoint(tmp_path, scene, tiny, capsys):
     want = Pipeline(tiny).grasps(rgb, scene.depth)
     assert d["mask"]["pixels"] == want.to_dict()["mask"]["pixels"]
     assert len(d["grasps"]) == len(want.grasps)
+    # --flip segments with the flip-averaging Segmenter of the same checkpoint.
+    assert cli.main(["grasp", *files, "--checkpoint", str(ckpt), "--flip"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    flipped = Segmenter.from_checkpoint(ckpt, device="cpu", flip=True)
+    want = Pipeline(flipped).grasps(rgb, scene.depth)
+    assert d["mask"]["pixels"] == want.to_dict()["mask"]["pixels"]
 
 
 def test_grasp_command_errors_are_one_line_and_write_nothing(tmp_path, monkeypatch, scene,
@@ -445,7 +452,7 @@ def test_grasp_command_errors_are_one_line_and_write_nothing(tmp_path, monkeypat
     from graspsel import cli
     from graspsel.segmenter import Segmenter
 
-    def missing(device=None):
+    def missing(device=None, flip=False):
         raise FileNotFoundError("no weights here")
 
     monkeypatch.setattr(Segmenter, "default", staticmethod(missing), raising=False)

@@ -155,7 +155,7 @@ def _default_segmenter(device: Any, flip: bool = False) -> Any:
     try:
         if default is None:
             raise FileNotFoundError("this graspsel has no Segmenter.default()")
-        return default(device=device, flip=flip) if flip else default(device=device)
+        return default(device=device, flip=flip)
     except FileNotFoundError as exc:
         raise FileNotFoundError(
             f"segmenter: no shipped model found ({exc}); pass segmenter= a graspsel.Segmenter "
