@@ -511,13 +511,7 @@ impl Model {
             }
         }
         let n_q = sc.q.len();
-        let with_friction = match (x_prev, friction) {
-            (Some(x0), Some(_)) => {
-                self.collision_points(x0, &mut sc.q0);
-                true
-            }
-            _ => false,
-        };
+        let friction = self.friction_reference(x_prev, friction, &mut sc.q0);
         sc.qcorr.clear();
         sc.qcorr.resize(n_q, [0.0; 3]);
         sc.count.clear();
@@ -542,14 +536,7 @@ impl Model {
             } else {
                 (0.5, 0.5)
             };
-            let push = contact_push(
-                &sc.q,
-                &sc.q0,
-                (i, j),
-                normal,
-                depth,
-                friction.filter(|_| with_friction),
-            );
+            let push = contact_push(&sc.q, &sc.q0, (i, j), normal, depth, friction);
             sc.qcorr[j] = add(sc.qcorr[j], scale(push, share_j));
             sc.qcorr[i] = sub(sc.qcorr[i], scale(push, share_i));
             if share_i > 0.0 {
@@ -597,6 +584,21 @@ impl Model {
         }
     }
 
+    /// The friction both contact passes apply: `friction` when the substep's start `x_prev`
+    /// is known too (its collision points then go to `q0`, what sliding is measured from),
+    /// else none.
+    fn friction_reference(
+        &self,
+        x_prev: Option<&[Vec3]>,
+        friction: Option<(f64, f64)>,
+        q0: &mut Vec<Vec3>,
+    ) -> Option<(f64, f64)> {
+        let x0 = x_prev?;
+        let friction = friction?;
+        self.collision_points(x0, q0);
+        Some(friction)
+    }
+
     /// Pushes apart the pairs closer than the thickness (with position-based Coulomb friction
     /// when `x_prev` and `friction` are given, as in `self_collide`), each pair projected as a
     /// constraint on the vertices it involves: vertex v of either point moves by
@@ -620,13 +622,7 @@ impl Model {
     ) {
         let n = p.len();
         self.collision_points(p, &mut sc.q);
-        let with_friction = match (x_prev, friction) {
-            (Some(x0), Some(_)) => {
-                self.collision_points(x0, &mut sc.q0);
-                true
-            }
-            _ => false,
-        };
+        let friction = self.friction_reference(x_prev, friction, &mut sc.q0);
         let t = self.thickness;
         // First pass: the touching pairs, their corrections and each vertex's count.
         sc.count.clear();
@@ -640,14 +636,7 @@ impl Model {
             }
             let normal = scale(d, 1.0 / dist.max(1e-9));
             let depth = t - dist;
-            let push = contact_push(
-                &sc.q,
-                &sc.q0,
-                (i, j),
-                normal,
-                depth,
-                friction.filter(|_| with_friction),
-            );
+            let push = contact_push(&sc.q, &sc.q0, (i, j), normal, depth, friction);
             let (vi, bi, ni) = self.point_vertices(i);
             let (vj, bj, nj) = self.point_vertices(j);
             let big_w: f64 = vi[..ni]
