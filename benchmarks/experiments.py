@@ -56,6 +56,8 @@ EXTRA_COUNT = 200
 # best-pair reference; the experiments read it (and add to it) rather than run the reference
 # pairs again.
 REFERENCE_CACHE = ROOT / "out" / "sim" / "eval100v5" / "reference"
+# The committed record of the rows in docs/experiments.md (write_record).
+RECORD = ROOT / "benchmarks" / "results" / "experiments"
 RECIPE = "training/configs/experiments-bifcnet.yaml"
 THRESHOLDS = (0.8, 0.9, 0.95)
 # Sources whose change changes a trial's outcome: the scene generator and the trial.
@@ -560,8 +562,13 @@ def row_identity(row: Row, ckpt: Path | None, trials: str, size: Sequence[int],
                  trial_kwargs: Mapping[str, Any] | None) -> str:
     """What a row's trial lines depend on: its spec, its model's bytes, the physics, the size;
     a line with another identity is stale and is scored again."""
+    return _identity(row, file_sha(ckpt) if ckpt else None, trials, size, trial_kwargs)
+
+
+def _identity(row: Row, model_sha: str | None, trials: str, size: Sequence[int],
+              trial_kwargs: Mapping[str, Any] | None) -> str:
     spec = {"grasps": row.grasps, "select": dict(row.select), "pipeline": dict(row.pipeline),
-            "pick": row.pick, "model": file_sha(ckpt) if ckpt else None, "physics": trials,
+            "pick": row.pick, "model": model_sha, "physics": trials,
             "size": list(size), "trial_kwargs": dict(trial_kwargs or {})}
     if row.flip:  # only then, so that the other rows' lines keep their identities
         spec["flip"] = True
@@ -581,6 +588,59 @@ def read_lines(path: Path, identity: str) -> dict[int, dict]:
         if line.get("identity") == identity:
             found[int(line["index"])] = line
     return found
+
+
+# --- the record: what the docs' table was made from, committed --------------------------------
+
+# Per trial, what the summaries and the pairings read (the rest of a line stays in out/).
+_RECORD_LINE = ("index", "seed", "identity", "sources", "reference_coverage",
+                "reference_pending", "segment_seconds", "select_seconds", "note", "grasps")
+_RECORD_TRIAL = ("success", "failure", "coverage", "quality", "held", "off_hanger", "unfolded",
+                 "settled", "jaw", "slipped", "stuck")
+
+
+def write_record(row: Row, lines: Mapping[int, dict], *, model_sha: str | None, physics: str,
+                 size: Sequence[int], trial_kwargs: Mapping[str, Any] | None,
+                 segmentation: Mapping[str, Any] | None, folder: Path) -> Path:
+    """Keep a row's current trial lines (compacted) in ``folder``/ROW.json, beside the docs.
+
+    out/ is a machine's scratch space and is lost with it; the record is small and committed,
+    so that the table in docs/experiments.md can be rebuilt, and new rows paired with old ones,
+    in a checkout that has neither the old trained models nor their trials. Written with the
+    table (``--write-docs``).
+    """
+    from graspsel.io import write_json
+
+    compact = []
+    for i in sorted(lines):
+        ln = lines[i]
+        c = {k: ln[k] for k in _RECORD_LINE if k in ln}
+        c["trial"] = {k: ln["trial"][k] for k in _RECORD_TRIAL if k in ln["trial"]}
+        compact.append(c)
+    return write_json(folder / f"{row.name}.json", {
+        "row": row.name, "model_sha": model_sha, "physics": physics, "size": list(size),
+        "identity": _identity(row, model_sha, physics, size, trial_kwargs),
+        "recorded": time.strftime("%Y-%m-%d", time.gmtime()),
+        "segmentation": segmentation, "lines": compact})
+
+
+def read_record(row: Row, ckpt: Path | None, physics: str, size: Sequence[int],
+                trial_kwargs: Mapping[str, Any] | None, folder: Path | None
+                ) -> tuple[dict[int, dict], dict | None]:
+    """A row's recorded lines by scene index and the record itself, or ({}, None) where there
+    is none or it is stale: another physics, size, trial options or row spec, or, where this
+    checkout has the row's model, other model bytes. A model this checkout lacks (a trained
+    row's, out/ being gone) is taken to be the recorded one: its sha is in the record."""
+    path = None if folder is None else Path(folder) / f"{row.name}.json"
+    if path is None or not path.exists():
+        return {}, None
+    rec = json.loads(path.read_text())
+    if ckpt is not None and ckpt.exists() and file_sha(ckpt) != rec["model_sha"]:
+        return {}, None
+    ident = _identity(row, rec["model_sha"], physics, size, trial_kwargs)
+    if rec.get("identity") != ident:
+        return {}, None
+    return {int(ln["index"]): ln for ln in rec["lines"] if ln.get("identity") == ident}, rec
 
 
 def _init_worker(threads: int) -> None:
@@ -693,8 +753,14 @@ def summarise_row(lines: Mapping[int, dict], trials: int,
 def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Path,
               ckpts: Mapping[str, Path | None], seg: Mapping[str, dict | None],
               trial_kwargs: Mapping[str, Any] | None = None,
-              reference_cache: Path | None = None) -> dict[str, Any]:
-    """Every row's figures (rows without current trials: n = 0, "not run")."""
+              reference_cache: Path | None = None,
+              record: Path | None = None) -> dict[str, Any]:
+    """Every row's figures (rows without current trials: n = 0, "not run").
+
+    A row's lines come from out/ (``out``/rows/ROW/trials.jsonl); a row with none there is
+    taken from the committed ``record`` (see write_record) when it has current ones, and its
+    summary says when they were recorded (``recorded``; None for lines of out/).
+    """
     physics = trial_key()
     by_name = rows_by_name()
     lines: dict[str, dict[int, dict]] = {}
@@ -704,6 +770,11 @@ def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Pat
         src = by_name[row.same_as] if row.same_as else row
         ident = row_identity(src, ckpts.get(src.name), physics, size, trial_kwargs)
         lines[row.name] = read_lines(out / "rows" / src.name / "trials.jsonl", ident)
+        recorded, rec = None, None
+        if not lines[row.name]:
+            lines[row.name], rec = read_record(src, ckpts.get(src.name), physics, size,
+                                               trial_kwargs, record)
+            recorded = rec["recorded"] if rec and lines[row.name] else None
         refs = {i: cached_reference(ln["seed"], size, reference_cache, trial_kwargs)
                 for i, ln in lines[row.name].items() if ln.get("reference_pending")}
         for i, (ok, cov) in refs.items():
@@ -711,9 +782,10 @@ def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Pat
                 lines[row.name][i] = {**lines[row.name][i], "reference_pending": False,
                                       "reference_coverage": cov}
         s = summarise_row(lines[row.name], trials, refs)
+        segm = seg.get(row.name) or (rec["segmentation"] if recorded else None)
         s.update(table=row.table, label=row.label, paper=row.paper, model=row.model,
                  checkpoint=str(ckpts.get(src.name)) if ckpts.get(src.name) else None,
-                 segmentation=seg.get(row.name), same_as=row.same_as,
+                 segmentation=segm, same_as=row.same_as, recorded=recorded,
                  available=all(select_has(o) for o in row.needs))
         result["rows"][row.name] = s
     paired = {}
@@ -781,9 +853,37 @@ def markdown_table(summary: Mapping[str, Any]) -> str:
         if segm is None and s["model"] not in (None,) and s["n"] == 0:
             miou = "not run" + ("" if paper[0] is None else f" ({paper[0]:g} %)")
             pa = "not run" + ("" if paper[1] is None else f" ({paper[1]:g} %)")
+        n = f"{s['n']}" + (f" (recorded {s['recorded']})" if s.get("recorded") else "")
         out.append(f"| {s['table']} | {s['label']} | {miou} | {pa} | {success} | {well} | "
-                   f"{s['n']} |")
+                   f"{n} |")
     return head + "\n".join(out) + "\n"
+
+
+EARLIER = "earlier table; neither its model nor its trials are in this checkout"
+
+
+def keep_earlier_rows(table: str, old: str) -> str:
+    """``table`` with each row that has no trials (n = 0) replaced by the same row of the
+    ``old`` table where that one had trials, marked as such in its n column: a checkout that
+    lost out/ (a new machine) and has no record of a row keeps the figures the docs showed
+    rather than printing "not run" over them. The row's words stay in the docs' text."""
+    def cells(line: str) -> list[str]:
+        return [c.strip() for c in line.strip().strip("|").split("|")]
+
+    earlier = {}
+    for line in old.splitlines():
+        c = cells(line)
+        if line.startswith("| ") and len(c) == 7 and c[6][:1].isdigit() and c[6][0] != "0":
+            earlier[(c[0], c[1])] = c
+    out = []
+    for line in table.splitlines():
+        c = cells(line)
+        if line.startswith("| ") and len(c) == 7 and c[6] == "0" and (c[0], c[1]) in earlier:
+            e = earlier[(c[0], c[1])]
+            n = e[6].split(" ")[0]
+            line = "| " + " | ".join([*e[:6], f"{n} ({EARLIER})"]) + " |"
+        out.append(line)
+    return "\n".join(out) + "\n"
 
 
 def plot(summary: Mapping[str, Any], path: Path) -> Path | None:
@@ -850,7 +950,8 @@ def write_docs(summary: Mapping[str, Any], doc: Path, img: Path, command: str) -
             f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} (physics {summary['physics']},"
             f" scenes {summary['size'][0]}x{summary['size'][1]}, held-out stream "
             f"{summary['eval_dataset_seed']}, up to {summary['trials']} trials a row).\n\n"
-            + markdown_table(summary) + "\n" + f"![rows]({os.path.relpath(img, doc.parent)})\n\n"
+            + keep_earlier_rows(markdown_table(summary), text[text.index(start):text.index(end)])
+            + "\n" + f"![rows]({os.path.relpath(img, doc.parent)})\n\n"
             + end)
     new = text[:text.index(start)] + body + text[text.index(end) + len(end):]
     with atomic_write(doc, "w") as f:
@@ -897,7 +998,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="only link the experiments' dataset folder (generating the 200 extra "
                     "scenes of the 450-image split) and print its path")
     ap.add_argument("--write-docs", action="store_true",
-                    help="write the table into docs/experiments.md and the plot to docs/img/")
+                    help="write the table into docs/experiments.md, the plot to docs/img/ and "
+                    "each row's trial lines from out/ into the record (--record)")
+    ap.add_argument("--record", type=Path, default=RECORD,
+                    help="the committed record of the table's trials, read for rows that "
+                    "out/ lacks (default %(default)s)")
     args = ap.parse_args(argv)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -952,7 +1057,25 @@ def main(argv: Sequence[str] | None = None) -> int:
                  reference_cache=args.reference_cache, workers=args.workers,
                  compute_references=args.compute_references, log=log)
     summary = summarise(rows, trials=args.trials, size=args.size, out=out, ckpts=ckpts,
-                        seg=seg, reference_cache=args.reference_cache)
+                        seg=seg, reference_cache=args.reference_cache, record=args.record)
+    if args.write_docs:
+        by_name = rows_by_name()
+        for row in rows:
+            s = summary["rows"][row.name]
+            if row.same_as or not s["n"] or s["recorded"]:
+                continue  # nothing of out/ to keep (or it is the record's own)
+            ckpt = ckpts[row.name]
+            lines = read_lines(out / "rows" / row.name / "trials.jsonl",
+                               row_identity(by_name[row.name], ckpt, summary["physics"],
+                                            args.size, None))
+            for i, ln in lines.items():  # a reference filled in since the trial ran
+                if ln.get("reference_pending"):
+                    ok, cov = cached_reference(ln["seed"], args.size, args.reference_cache)
+                    if ok:
+                        lines[i] = {**ln, "reference_pending": False, "reference_coverage": cov}
+            write_record(row, lines, model_sha=file_sha(ckpt) if ckpt else None,
+                         physics=summary["physics"], size=args.size, trial_kwargs=None,
+                         segmentation=s["segmentation"], folder=args.record)
     from graspsel.io import write_json
 
     write_json(out / "summary.json", summary)

@@ -326,6 +326,84 @@ def test_trials_are_appended_resumed_cached_and_go_stale(tmp_path, monkeypatch):
     assert all(r["n"] == 0 for r in stale["rows"].values())
 
 
+def _fake_lines(ex, row, ckpt, size, outcomes):
+    ident = ex.row_identity(row, ckpt, ex.trial_key(), size, None)
+    return {i: {"index": i, "seed": 100 + i, "identity": ident, "sources": ex.source_hash(),
+                "reference_coverage": 0.5, "reference_pending": False, "segment_seconds": 0.9,
+                "grasps": [[1.0, 2.0, -1.0, 0.0], [5.0, 2.0, 1.0, 0.0]],
+                "trial": {"success": ok, "failure": "" if ok else "grasp missed",
+                          "coverage": 0.48 if ok else 0.0, "pinch_area": [0.0, 0.0]}}
+            for i, ok in enumerate(outcomes)}
+
+
+def test_a_record_stands_in_for_lost_trial_lines_while_it_is_current(tmp_path):
+    ex = _runner()
+    size = (96, 128)
+    ckpt = tmp_path / "seg.pt"
+    ckpt.write_bytes(b"model one")
+    by = ex.rows_by_name()
+    rows = [by["L-labels"], by["V-random"]]
+    ckpts = {r.name: ex.model_path(r, tmp_path, ckpt) for r in ex.ROWS}
+    out, record = tmp_path / "exp", tmp_path / "record"
+    outcomes = {"L-labels": [True, True, False], "V-random": [True, False, False]}
+    for row in rows:
+        lines = _fake_lines(ex, row, ckpts[row.name], size, outcomes[row.name])
+        path = out / "rows" / row.name / "trials.jsonl"
+        path.parent.mkdir(parents=True)
+        path.write_text("".join(json.dumps(ln) + "\n" for ln in lines.values()))
+        ex.write_record(row, lines, model_sha=ex.file_sha(ckpts[row.name])
+                        if ckpts[row.name] else None, physics=ex.trial_key(), size=size,
+                        trial_kwargs=None, segmentation={"miou": 0.7, "pixel_accuracy": 0.9},
+                        folder=record)
+    kw = dict(trials=3, size=size, ckpts=ckpts, seg={}, record=record)
+    local = ex.summarise(rows, out=out, **kw)
+    # out/ is lost (a new machine): the record gives the same figures, marked as recorded.
+    gone = ex.summarise(rows, out=tmp_path / "new", **kw)
+    for name in outcomes:
+        a, b = local["rows"][name], gone["rows"][name]
+        assert a["recorded"] is None and b["recorded"] is not None
+        assert a["success"] == b["success"] and a["well_unfolded"] == b["well_unfolded"]
+        assert b["success"]["k"] == sum(outcomes[name])
+        assert b["segmentation"] == {"miou": 0.7, "pixel_accuracy": 0.9}
+    assert gone["paired"] == local["paired"] and "V-select vs V-random" not in gone["paired"]
+    assert "3 (recorded " in ex.markdown_table(gone)
+    # Lines kept in the record are only what the summaries read.
+    kept = json.loads((record / "V-random.json").read_text())["lines"][0]
+    assert "pinch_area" not in kept["trial"] and kept["grasps"][0] == [1.0, 2.0, -1.0, 0.0]
+    # The model this checkout has is another one: that row's record is stale, not the labels'.
+    ckpt.write_bytes(b"model two")
+    other = ex.summarise(rows, out=tmp_path / "new", **kw)
+    assert other["rows"]["V-random"]["n"] == 0 and other["rows"]["L-labels"]["n"] == 3
+    # A model this checkout lacks (a trained row's) is the recorded one.
+    ckpt.unlink()
+    assert ex.summarise(rows, out=tmp_path / "new", **kw)["rows"]["V-random"]["n"] == 3
+    # Another physics: every record is stale.
+    ex_trial_key = ex.trial_key
+    try:
+        ex.trial_key = lambda: "other"
+        assert all(r["n"] == 0 for r in ex.summarise(
+            rows, out=tmp_path / "new", **kw)["rows"].values())
+    finally:
+        ex.trial_key = ex_trial_key
+
+
+def test_rows_without_trials_keep_the_earlier_tables_figures():
+    ex = _runner()
+    head = "| table | row | a | b | c | d | n |\n| --- | --- | --- | --- | --- | --- | --- |\n"
+    old = head + ("| III | x | 69.9 % | 99.2 % | 61 % [51-70] | w | 100 |\n"
+                  "| IV | y | not run | not run | not run | not run | 0 |\n"
+                  "| V | z | 84.0 % | 99.7 % | 76 % [67-83] | w | 100 |\n")
+    new = head + ("| III | x | not run | not run | not run | not run | 0 |\n"
+                  "| IV | y | 60.0 % | 99.0 % | 50 % [40-60] | w | 100 |\n"
+                  "| V | z | 84.0 % | 99.7 % | 70 % [60-78] | w | 100 |\n"
+                  "| V | new | not run | not run | not run | not run | 0 |\n")
+    got = ex.keep_earlier_rows(new, old).splitlines()
+    assert got[2] == f"| III | x | 69.9 % | 99.2 % | 61 % [51-70] | w | 100 ({ex.EARLIER}) |"
+    assert got[3:] == new.splitlines()[3:]  # rows that ran, and rows never run, as they are
+    # Kept twice (a second checkout without it): marked once.
+    assert ex.keep_earlier_rows(new, "\n".join(got)).splitlines()[2] == got[2]
+
+
 def test_write_docs_replaces_only_the_marked_table(tmp_path):
     ex = _runner()
     doc = tmp_path / "e.md"
