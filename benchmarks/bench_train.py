@@ -36,6 +36,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.machine import cpu_name
+from graspsel.train.loop import cpu_has_bf16_units
 
 VARIANTS = ("bifcnet", "stacking", "deeplabv3plus_rgb")
 
@@ -191,6 +192,8 @@ def main(argv: List[str] | None = None) -> Dict[str, Any]:
         "size": list(size),
         "batch": args.batch,
         "autocast": str(configs[0].amp) if configs[0].amp else "off",
+        # Whether bfloat16 autocast has hardware here (what train.amp_cpu: auto decides by).
+        "cpu_bf16_units": cpu_has_bf16_units(),
         "warmup": args.warmup,
         "repeats": args.repeats,
         "torch": torch.__version__,

@@ -182,6 +182,28 @@ def test_eval_reads_a_shipping_checkpoint(data, trained, tmp_path, capsys):
 # ---------------------------------------------------------------------------- config
 
 
+def test_amp_cpu_auto_autocasts_only_where_the_cpu_has_bfloat16_units(monkeypatch):
+    from graspsel.train import loop as L
+
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    assert C.load_config(TINY, ["train.amp_cpu=auto"])["train"]["amp_cpu"] == "auto"
+    base = {"amp": True, "amp_dtype": "float16"}
+    for units in (True, False):
+        monkeypatch.setattr(L, "cpu_has_bf16_units", lambda u=units: u)
+        assert L.amp_dtype({**base, "amp_cpu": "auto"}, cpu) == (torch.bfloat16 if units
+                                                                 else None)
+        # true and false mean what they say on any CPU; CUDA is train.amp's.
+        assert L.amp_dtype({**base, "amp_cpu": True}, cpu) == torch.bfloat16
+        assert L.amp_dtype({**base, "amp_cpu": False}, cpu) is None
+        assert L.amp_dtype({**base, "amp_cpu": "auto"}, cuda) == torch.float16
+    # The probe agrees with what the kernel says the CPU has (Linux only).
+    monkeypatch.undo()
+    info = Path("/proc/cpuinfo")
+    if info.exists():
+        flags = set(info.read_text().split())
+        assert L.cpu_has_bf16_units() == bool({"amx_tile", "avx512_bf16"} & flags)
+
+
 def test_config_overrides_and_errors(tmp_path):
     c = C.load_config(TINY, ["train.lr=1e-3", "augment.crop=[16, 24]",
                              "augment.adversarial.path_probs=[0.5, 0.5, 0.0]",
@@ -202,6 +224,8 @@ def test_config_overrides_and_errors(tmp_path):
         "loss.class_weights=[1, 2]": "loss.class_weights",
         "loss.class_weights=inverse_cube": "loss.class_weights",
         "train.batch_size=0": "train.batch_size",
+        "train.amp_cpu=sometimes": "train.amp_cpu",
+        "train.amp_cpu=1": "train.amp_cpu",
     }
     for override, named in cases.items():
         with pytest.raises(ValueError, match=named.replace(".", r"\.")):

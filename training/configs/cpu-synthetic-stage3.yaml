@@ -37,7 +37,7 @@ train:
   warmup_iters: 50
   seed: 2
   threads: 1
-  amp_cpu: true
+  amp_cpu: auto  # bfloat16 where the CPU has AMX or AVX-512 BF16, else float32
   eval_every: 5
   progress: false
 augment:

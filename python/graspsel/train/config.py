@@ -67,7 +67,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "amp": Key(bool, True, help="mixed precision on CUDA"),
         "amp_dtype": Key(str, "float16", choices=("float16", "bfloat16"),
                          help="autocast dtype on CUDA"),
-        "amp_cpu": Key(bool, False, help="bfloat16 autocast on CPU (CPUs with AMX/bf16)"),
+        "amp_cpu": Key(object, False, help="bfloat16 autocast on CPU: true, false, or auto "
+                       "(where the CPU has bfloat16 units: AMX or AVX-512 BF16)"),
         "sync_bn": Key(bool, False),
         "seed": Key(int, 0),
         "deterministic": Key(bool, False),
@@ -139,6 +140,10 @@ def check_value(where: str, key: Key, value: Any) -> Any:
         except ValueError:
             pass
     if t is object:
+        if where == "train.amp_cpu":
+            if isinstance(value, bool) or value == "auto":
+                return value
+            raise ValueError(f"config: {where}: must be true, false or auto, got {value!r}")
         if where == "loss.class_weights":
             if isinstance(value, str) and value in CLASS_WEIGHTS:
                 return value

@@ -267,12 +267,23 @@ def _autocast(device: torch.device, dtype: torch.dtype | None) -> Any:
     return torch.autocast(device_type=device.type, dtype=dtype)
 
 
+def cpu_has_bf16_units() -> bool:
+    """Whether this CPU computes bfloat16 natively (AMX tiles or AVX-512 BF16). Without them
+    oneDNN emulates bfloat16 and autocast slows training down instead (2.3x slower than
+    float32 for one stacking step on an AVX-512 Xeon without either: docs/training.md)."""
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    # torch.cpu's probes are private; a torch without them is taken to have neither.
+    return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
+
+
 def amp_dtype(train: Mapping[str, Any], device: torch.device) -> torch.dtype | None:
     """The autocast dtype of the training forward pass: ``train.amp_dtype`` on CUDA when
-    ``train.amp``; bfloat16 on CPU when ``train.amp_cpu``; else None (float32)."""
+    ``train.amp``; bfloat16 on CPU when ``train.amp_cpu`` is true, or is "auto" and the CPU
+    has bfloat16 units (:func:`cpu_has_bf16_units`); else None (float32)."""
     if device.type == "cuda" and train["amp"]:
         return torch.bfloat16 if train.get("amp_dtype") == "bfloat16" else torch.float16
-    if device.type == "cpu" and train.get("amp_cpu"):
+    amp_cpu = train.get("amp_cpu")
+    if device.type == "cpu" and (amp_cpu is True or (amp_cpu == "auto" and cpu_has_bf16_units())):
         return torch.bfloat16
     return None
 
