@@ -602,45 +602,52 @@ _RECORD_TRIAL = ("success", "failure", "coverage", "quality", "held", "off_hange
 def write_record(row: Row, lines: Mapping[int, dict], *, model_sha: str | None, physics: str,
                  size: Sequence[int], trial_kwargs: Mapping[str, Any] | None,
                  segmentation: Mapping[str, Any] | None, folder: Path) -> Path:
-    """Keep a row's current trial lines (compacted) in ``folder``/ROW.json, beside the docs.
+    """Keep a row's current trial lines (compacted) in ``folder``/ROW.jsonl, beside the docs:
+    a header line (the row, its model's hash, physics, size, identity, date, segmentation
+    scores), then one line per trial.
 
     out/ is a machine's scratch space and is lost with it; the record is small and committed,
     so that the table in docs/experiments.md can be rebuilt, and new rows paired with old ones,
     in a checkout that has neither the old trained models nor their trials. Written with the
     table (``--write-docs``).
     """
-    from graspsel.io import write_json
+    from graspsel.io import atomic_write, dumps
 
-    compact = []
+    header = {"row": row.name, "model_sha": model_sha, "physics": physics, "size": list(size),
+              "identity": _identity(row, model_sha, physics, size, trial_kwargs),
+              "recorded": time.strftime("%Y-%m-%d", time.gmtime()),
+              "segmentation": segmentation}
+    text = [dumps(header, indent=None)]
     for i in sorted(lines):
         ln = lines[i]
         c = {k: ln[k] for k in _RECORD_LINE if k in ln}
         c["trial"] = {k: ln["trial"][k] for k in _RECORD_TRIAL if k in ln["trial"]}
-        compact.append(c)
-    return write_json(folder / f"{row.name}.json", {
-        "row": row.name, "model_sha": model_sha, "physics": physics, "size": list(size),
-        "identity": _identity(row, model_sha, physics, size, trial_kwargs),
-        "recorded": time.strftime("%Y-%m-%d", time.gmtime()),
-        "segmentation": segmentation, "lines": compact})
+        text.append(dumps(c, indent=None))
+    path = folder / f"{row.name}.jsonl"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path, "w") as f:
+        f.write("\n".join(text) + "\n")
+    return path
 
 
 def read_record(row: Row, ckpt: Path | None, physics: str, size: Sequence[int],
                 trial_kwargs: Mapping[str, Any] | None, folder: Path | None
                 ) -> tuple[dict[int, dict], dict | None]:
-    """A row's recorded lines by scene index and the record itself, or ({}, None) where there
-    is none or it is stale: another physics, size, trial options or row spec, or, where this
-    checkout has the row's model, other model bytes. A model this checkout lacks (a trained
-    row's, out/ being gone) is taken to be the recorded one: its sha is in the record."""
-    path = None if folder is None else Path(folder) / f"{row.name}.json"
+    """A row's recorded lines by scene index and the record's header, or ({}, None) where
+    there is none or it is stale: another physics, size, trial options or row spec, or, where
+    this checkout has the row's model, other model bytes. A model this checkout lacks (a
+    trained row's, out/ being gone) is taken to be the recorded one: its hash is in the
+    record."""
+    path = None if folder is None else Path(folder) / f"{row.name}.jsonl"
     if path is None or not path.exists():
         return {}, None
-    rec = json.loads(path.read_text())
-    if ckpt is not None and ckpt.exists() and file_sha(ckpt) != rec["model_sha"]:
+    header, *rest = (json.loads(t) for t in path.read_text().splitlines() if t.strip())
+    if ckpt is not None and ckpt.exists() and file_sha(ckpt) != header["model_sha"]:
         return {}, None
-    ident = _identity(row, rec["model_sha"], physics, size, trial_kwargs)
-    if rec.get("identity") != ident:
+    ident = _identity(row, header["model_sha"], physics, size, trial_kwargs)
+    if header.get("identity") != ident:
         return {}, None
-    return {int(ln["index"]): ln for ln in rec["lines"] if ln.get("identity") == ident}, rec
+    return {int(ln["index"]): ln for ln in rest if ln.get("identity") == ident}, header
 
 
 def _init_worker(threads: int) -> None:

@@ -368,7 +368,8 @@ def test_a_record_stands_in_for_lost_trial_lines_while_it_is_current(tmp_path):
     assert gone["paired"] == local["paired"] and "V-select vs V-random" not in gone["paired"]
     assert "3 (recorded " in ex.markdown_table(gone)
     # Lines kept in the record are only what the summaries read.
-    kept = json.loads((record / "V-random.json").read_text())["lines"][0]
+    header, kept = map(json.loads, (record / "V-random.jsonl").read_text().splitlines()[:2])
+    assert header["row"] == "V-random" and header["model_sha"] == ex.file_sha(ckpt)
     assert "pinch_area" not in kept["trial"] and kept["grasps"][0] == [1.0, 2.0, -1.0, 0.0]
     # The model this checkout has is another one: that row's record is stale, not the labels'.
     ckpt.write_bytes(b"model two")
