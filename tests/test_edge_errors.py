@@ -53,3 +53,25 @@ def test_empty_predictions_and_ignored_pixels():
     assert r["within_1px"]["precision"] is None and r["within_1px"]["recall"] == 0.0
     assert r["within_1px"]["f1"] is None
     assert r["true_predicted_as"]["cloth"] == 1.0
+
+
+def test_invented_pixels_are_counted_by_probability_and_piece_size():
+    e = EdgeErrors(1, 4)
+    label = _band()
+    pred = label.copy()
+    pred[15:17, 2:4] = 1  # a 4-px island 5-6 rows below the band: invented
+    prob = np.where(pred == 1, 0.95, 0.1).astype(np.float32)
+    prob[15:17, 2:4] = 0.55
+    prob[9, 5] = 1.0  # exactly 1: the last bin holds it
+    e.update(pred, label, prob)
+    r = e.result()["invented_beyond_3px"]
+    assert r["pixels"] == 4 and r["of_predicted"] == 64
+    area = {(b["from"], b["to"]): (b["predicted"], b["invented"]) for b in r["by_component_area"]}
+    assert area[(0, 20)] == (4, 4) and area[(50, 100)] == (60, 0)
+    prob_bins = {b["from"]: (b["predicted"], b["invented"]) for b in r["by_probability"]}
+    assert prob_bins[0.5] == (4, 4) and prob_bins[0.9] == (60, 0)
+    assert sum(v[0] for v in prob_bins.values()) == 64
+    # Without probabilities: no probability breakdown, the rest the same.
+    e2 = EdgeErrors(1, 4)
+    e2.update(pred, label)
+    assert e2.result()["invented_beyond_3px"]["by_probability"] is None
