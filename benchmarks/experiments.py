@@ -716,16 +716,17 @@ def _rate(flags: Sequence[bool]) -> dict[str, Any]:
 
 
 def summarise_row(lines: Mapping[int, dict], trials: int,
-                  references: Mapping[int, tuple[bool, Any]] | None = None) -> dict[str, Any]:
-    """Success and well-unfolded rates (Wilson 95 % intervals) over scenes 0..trials-1.
+                  references: Mapping[int, tuple[bool, Any]] | None = None,
+                  first: int = 0) -> dict[str, Any]:
+    """Success and well-unfolded rates (Wilson 95 % intervals) over scenes first..trials-1.
 
     Args:
         lines: the row's trial lines by scene index.
-        trials: scenes counted (0..trials-1).
+        trials: scenes counted (first..trials-1).
         references: (found, coverage) per scene index for lines scored while their reference
             was pending; a scene still without one is left out of the well-unfolded rates.
     """
-    got = [lines[i] for i in sorted(lines) if i < trials]
+    got = [lines[i] for i in sorted(lines) if first <= i < trials]
     ts = [ln["trial"] for ln in got]
     known = []
     for ln in got:
@@ -761,8 +762,9 @@ def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Pat
               ckpts: Mapping[str, Path | None], seg: Mapping[str, dict | None],
               trial_kwargs: Mapping[str, Any] | None = None,
               reference_cache: Path | None = None,
-              record: Path | None = None) -> dict[str, Any]:
-    """Every row's figures (rows without current trials: n = 0, "not run").
+              record: Path | None = None, first: int = 0) -> dict[str, Any]:
+    """Every row's figures over scenes first..trials-1 (rows without current trials: n = 0,
+    "not run").
 
     A row's lines come from out/ (``out``/rows/ROW/trials.jsonl); a row with none there is
     taken from the committed ``record`` (see write_record) when it has current ones, and its
@@ -771,7 +773,8 @@ def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Pat
     physics = trial_key()
     by_name = rows_by_name()
     lines: dict[str, dict[int, dict]] = {}
-    result: dict[str, Any] = {"trials": trials, "size": list(size), "physics": physics,
+    result: dict[str, Any] = {"trials": trials, "first_scene": first, "size": list(size),
+                              "physics": physics,
                               "eval_dataset_seed": EVAL_DATASET_SEED, "rows": {}}
     for row in rows:
         src = by_name[row.same_as] if row.same_as else row
@@ -788,7 +791,7 @@ def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Pat
             if ok:  # filled in since: the line's own figures use it from now on
                 lines[row.name][i] = {**lines[row.name][i], "reference_pending": False,
                                       "reference_coverage": cov}
-        s = summarise_row(lines[row.name], trials, refs)
+        s = summarise_row(lines[row.name], trials, refs, first)
         segm = seg.get(row.name) or (rec["segmentation"] if recorded else None)
         s.update(table=row.table, label=row.label, paper=row.paper, model=row.model,
                  checkpoint=str(ckpts.get(src.name)) if ckpts.get(src.name) else None,
@@ -803,7 +806,7 @@ def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Pat
             if name == base or not lines[name] or not lines[base]:
                 continue
             common = sorted(set(lines[base]) & set(lines[name]))
-            common = [i for i in common if i < trials]
+            common = [i for i in common if first <= i < trials]
             if not common:
                 continue
             a = [lines[base][i] for i in common]
@@ -985,6 +988,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--rows", nargs="+", default=["V", "beyond", "reference"],
                     help="row names or tables (III, IV, V, beyond, reference, all)")
     ap.add_argument("--trials", type=int, default=100, help="held-out scenes per row")
+    ap.add_argument("--first-scene", type=int, default=0,
+                    help="summarise scenes FIRST..trials-1 only (e.g. a confirmation on scenes "
+                    "no earlier decision saw); the runs still fill 0..trials-1")
     ap.add_argument("--size", type=int, nargs=2, default=(480, 640))
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "experiments")
     ap.add_argument("--checkpoint", type=Path, help="the shipped model's rows use this "
@@ -1011,6 +1017,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="the committed record of the table's trials, read for rows that "
                     "out/ lacks (default %(default)s)")
     args = ap.parse_args(argv)
+    if not 0 <= args.first_scene < args.trials:
+        ap.error(f"--first-scene must be in 0..{args.trials - 1} (--trials), got "
+                 f"{args.first_scene}")
+    if args.first_scene and args.write_docs:
+        ap.error("--first-scene: the docs' table counts every scene from 0; summarise a "
+                 "range without --write-docs")
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     rows = pick_rows(args.rows)
@@ -1064,7 +1076,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                  reference_cache=args.reference_cache, workers=args.workers,
                  compute_references=args.compute_references, log=log)
     summary = summarise(rows, trials=args.trials, size=args.size, out=out, ckpts=ckpts,
-                        seg=seg, reference_cache=args.reference_cache, record=args.record)
+                        seg=seg, reference_cache=args.reference_cache, record=args.record,
+                        first=args.first_scene)
     if args.write_docs:
         by_name = rows_by_name()
         for row in rows:

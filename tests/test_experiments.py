@@ -367,6 +367,16 @@ def test_a_record_stands_in_for_lost_trial_lines_while_it_is_current(tmp_path):
         assert b["segmentation"] == {"miou": 0.7, "pixel_accuracy": 0.9}
     assert gone["paired"] == local["paired"] and "V-select vs V-random" not in gone["paired"]
     assert "3 (recorded " in ex.markdown_table(gone)
+    # A range of scenes (a confirmation on scenes no earlier decision saw): only those count.
+    later = ex.summarise(rows, out=out, first=1, **kw)
+    for name in outcomes:
+        assert later["rows"][name]["n"] == 2
+        assert later["rows"][name]["success"]["k"] == sum(outcomes[name][1:])
+    assert later["first_scene"] == 1
+    for bad in (["--first-scene", "3", "--trials", "3"],
+                ["--first-scene", "1", "--trials", "3", "--write-docs"]):
+        with pytest.raises(SystemExit):
+            ex.main([*bad, "--summary-only", "--out", str(tmp_path / "cli")])
     # Lines kept in the record are only what the summaries read.
     header, kept = map(json.loads, (record / "V-random.jsonl").read_text().splitlines()[:2])
     assert header["row"] == "V-random" and header["model_sha"] == ex.file_sha(ckpt)
