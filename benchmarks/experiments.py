@@ -1079,14 +1079,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                         seg=seg, reference_cache=args.reference_cache, record=args.record,
                         first=args.first_scene)
     if args.write_docs:
-        by_name = rows_by_name()
         for row in rows:
             s = summary["rows"][row.name]
             if row.same_as or not s["n"] or s["recorded"]:
                 continue  # nothing of out/ to keep (or it is the record's own)
             ckpt = ckpts[row.name]
             lines = read_lines(out / "rows" / row.name / "trials.jsonl",
-                               row_identity(by_name[row.name], ckpt, summary["physics"],
+                               row_identity(row, ckpt, summary["physics"],
                                             args.size, None))
             for i, ln in lines.items():  # a reference filled in since the trial ran
                 if ln.get("reference_pending"):
