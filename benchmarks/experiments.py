@@ -758,6 +758,20 @@ def summarise_row(lines: Mapping[int, dict], trials: int,
     }
 
 
+def fill_references(lines: dict[int, dict], size: Sequence[int], cache: Path | None,
+                    trial_kwargs: Mapping[str, Any] | None = None
+                    ) -> dict[int, tuple[bool, Any]]:
+    """Look up the references of ``lines`` scored while theirs was pending: a line whose
+    reference has been cached since gets it (in place); returns (found, coverage) per such
+    scene index."""
+    refs = {i: cached_reference(ln["seed"], size, cache, trial_kwargs)
+            for i, ln in lines.items() if ln.get("reference_pending")}
+    for i, (ok, cov) in refs.items():
+        if ok:  # filled in since: the line's own figures use it from now on
+            lines[i] = {**lines[i], "reference_pending": False, "reference_coverage": cov}
+    return refs
+
+
 def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Path,
               ckpts: Mapping[str, Path | None], seg: Mapping[str, dict | None],
               trial_kwargs: Mapping[str, Any] | None = None,
@@ -785,12 +799,7 @@ def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Pat
             lines[row.name], rec = read_record(src, ckpts.get(src.name), physics, size,
                                                trial_kwargs, record)
             recorded = rec["recorded"] if rec and lines[row.name] else None
-        refs = {i: cached_reference(ln["seed"], size, reference_cache, trial_kwargs)
-                for i, ln in lines[row.name].items() if ln.get("reference_pending")}
-        for i, (ok, cov) in refs.items():
-            if ok:  # filled in since: the line's own figures use it from now on
-                lines[row.name][i] = {**lines[row.name][i], "reference_pending": False,
-                                      "reference_coverage": cov}
+        refs = fill_references(lines[row.name], size, reference_cache, trial_kwargs)
         s = summarise_row(lines[row.name], trials, refs, first)
         segm = seg.get(row.name) or (rec["segmentation"] if recorded else None)
         s.update(table=row.table, label=row.label, paper=row.paper, model=row.model,
@@ -1087,11 +1096,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             lines = read_lines(out / "rows" / row.name / "trials.jsonl",
                                row_identity(row, ckpt, summary["physics"],
                                             args.size, None))
-            for i, ln in lines.items():  # a reference filled in since the trial ran
-                if ln.get("reference_pending"):
-                    ok, cov = cached_reference(ln["seed"], args.size, args.reference_cache)
-                    if ok:
-                        lines[i] = {**ln, "reference_pending": False, "reference_coverage": cov}
+            fill_references(lines, args.size, args.reference_cache)
             write_record(row, lines, model_sha=file_sha(ckpt) if ckpt else None,
                          physics=summary["physics"], size=args.size, trial_kwargs=None,
                          segmentation=s["segmentation"], folder=args.record)
