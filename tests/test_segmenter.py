@@ -428,3 +428,38 @@ def test_segmenter_shipped_model_segments_a_synthetic_scene():
     grasps = graspsel.select(pred, scene.depth, camera=scene.camera,
                              T_base_camera=scene.T_base_camera)
     assert len(grasps) >= 1
+
+
+def test_segmenter_scales_average_the_resized_frames(trained, ckpt, segmenter):
+    import torch.nn.functional as F
+
+    model, _ = trained
+    rgb, depth_mm = frame()
+    scaled = Segmenter.from_checkpoint(ckpt, device="cpu", scales=(1.0, 1.5))
+    mask, probs = scaled.predict(rgb, depth_mm, depth_scale=0.001, return_probs=True)
+    plain = reference_probs(model, rgb, depth_mm * 0.001, NORM)
+    # The 1.5x pass by hand: RGB bilinear, depth nearest (holes stay holes), probabilities
+    # brought back bilinearly to the frame's size.
+    h, w = rgb.shape[:2]
+    big = (round(h * 1.5), round(w * 1.5))
+    rgb_t = torch.from_numpy(rgb).permute(2, 0, 1)[None].float()
+    big_rgb = F.interpolate(rgb_t, size=big, mode="bilinear", align_corners=False)
+    d_t = torch.from_numpy(depth_mm.astype(np.float32) * 0.001)[None, None]
+    big_depth = F.interpolate(d_t, size=big, mode="nearest-exact")
+    big_probs = reference_probs(model, big_rgb[0].permute(1, 2, 0).numpy(),
+                                big_depth[0, 0].numpy(), NORM)
+    back = F.interpolate(torch.from_numpy(big_probs)[None], size=(h, w), mode="bilinear",
+                         align_corners=False)[0].numpy()
+    np.testing.assert_allclose(probs, (plain + back) / 2, atol=1e-4)
+    assert np.array_equal(mask, probs.argmax(0))
+    assert np.abs(probs - plain).max() > 1e-3  # the second scale changed something
+    assert segmenter.scales == (1.0,) and scaled.scales == (1.0, 1.5)
+
+
+@pytest.mark.parametrize("scales, message", [
+    ((), "at least one"), ((1.0, 0.0), r"\[0.25, 4\]"), ((float("nan"),), r"\[0.25, 4\]"),
+    (("x",), "sequence of numbers"),
+])
+def test_segmenter_rejects_bad_scales(ckpt, scales, message):
+    with pytest.raises(ValueError, match=f"scales.*{message}"):
+        Segmenter.from_checkpoint(ckpt, device="cpu", scales=scales)

@@ -113,6 +113,20 @@ def test_eval_flip_matches_the_flipping_segmenter(data, trained, capsys):
     assert scores["miou"] == pytest.approx(cm.miou(), abs=1e-12)
 
 
+def test_eval_scales_match_the_multiscale_segmenter(data, trained, capsys, tmp_path):
+    # (test_segmenter.py checks the multi-scale average itself on a model whose output varies)
+    capsys.readouterr()
+    assert cli(["eval", "--checkpoint", str(trained / "best.pt"), "--data", str(data),
+                "--json", "--flip", "--scales", "1", "1.5", "--out", str(tmp_path)]) == 0
+    scores = json.loads(capsys.readouterr().out)
+    cm = segmenter_confusion(trained / "best.pt", data, flip=True, scales=(1.0, 1.5))
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["scales"] == [1.0, 1.5] and saved["flip"] is True
+    assert np.array_equal(np.array(saved["confusion_matrix"]), cm.matrix)
+    assert scores["pixel_accuracy"] == pytest.approx(cm.pixel_accuracy(), abs=1e-12)
+    assert scores["miou"] == pytest.approx(cm.miou(), abs=1e-12)
+
+
 def test_evaluate_flip_averages_each_frame_with_its_mirror():
     from graspsel.train.loop import evaluate
 

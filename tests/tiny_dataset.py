@@ -73,8 +73,9 @@ def train_tiny(data: Path, out: Path, *overrides: str, resume: Path | None = Non
     return main(config, data, out, resume=resume)
 
 
-def segmenter_confusion(checkpoint: Path, data: Path, split: str = "test", flip: bool = False):
-    """The confusion matrix of a checkpoint's ``Segmenter`` (with ``flip``) on a split's raw
+def segmenter_confusion(checkpoint: Path, data: Path, split: str = "test", flip: bool = False,
+                        scales: tuple = (1.0,)):
+    """The confusion matrix of a checkpoint's ``Segmenter`` (``flip``, ``scales``) on a split's raw
     PNGs: the inference path a user takes, to check what training and the runners report."""
     import cv2
 
@@ -82,7 +83,7 @@ def segmenter_confusion(checkpoint: Path, data: Path, split: str = "test", flip:
     from graspsel.metrics import ConfusionMatrix
     from graspsel.segmenter import Segmenter
 
-    seg = Segmenter.from_checkpoint(checkpoint, device="cpu", flip=flip)
+    seg = Segmenter.from_checkpoint(checkpoint, device="cpu", flip=flip, scales=scales)
     cm = ConfusionMatrix(4)
     for name in read_split(data, split):
         sample, meta = read_frame(data, name)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Callable, Dict, Mapping, Tuple, Union, cast
+from typing import Any, Callable, Dict, Mapping, Sequence, Tuple, Union, cast
 
 import numpy as np
 import torch
@@ -101,26 +101,61 @@ def class_probabilities(
     depth: Tensor | None,
     *,
     flip: bool = False,
+    scales: Sequence[float] = (1.0,),
 ) -> Tensor:
-    """Softmax class probabilities ``(N, C, H, W)`` of ``forward(rgb, depth)``; with ``flip``,
-    the mean of the frame's and its mirror image's (test-time flip averaging).
+    """Softmax class probabilities ``(N, C, H, W)`` of ``forward(rgb, depth)``; with ``flip``
+    and ``scales``, the mean over the frame resized by each scale and, with ``flip``, its
+    mirror image too (test-time augmentation).
 
     The mirror is taken of the unpadded frame and ``forward`` pads it, so both passes see the
     feature grid aligned with the image as in training. Training flips frames left-right, so
     the mirrored frame is as likely an input as the frame itself; averaging the two halves the
     variance of the thin collar bands' borders, at twice the cost (``docs/model-card.md``).
+    A scale resizes RGB bilinearly and depth by nearest neighbour (holes stay holes, as the
+    training's ``RandomScale`` does) and brings the probabilities back bilinearly; a pass at
+    scale s costs about s² of one at the frame's size.
 
     Args:
         forward: ``(rgb, depth) -> logits`` at the frame's size.
         rgb: ``(N, 3, H, W)``.
         depth: ``(N, D, H, W)`` or None.
         flip: also run the mirrored frame and average.
+        scales: the resize factors whose probabilities are averaged (1.0 is the frame as is).
     """
-    probs = torch.softmax(forward(rgb, depth).float(), dim=1)
-    if flip:
-        mirrored = forward(rgb.flip(-1), None if depth is None else depth.flip(-1))
-        probs = (probs + torch.softmax(mirrored.float(), dim=1).flip(-1)) / 2
-    return probs
+    scales = _check_scales(scales)
+    size = rgb.shape[-2:]
+    total: Tensor | None = None
+    for s in scales:
+        if s == 1.0:
+            rgb_s, depth_s = rgb, depth
+        else:
+            out = (max(1, round(size[0] * s)), max(1, round(size[1] * s)))
+            rgb_s = F.interpolate(rgb, size=out, mode="bilinear", align_corners=False)
+            depth_s = (None if depth is None
+                       else F.interpolate(depth, size=out, mode="nearest-exact"))
+        probs = torch.softmax(forward(rgb_s, depth_s).float(), dim=1)
+        if flip:
+            mirrored = forward(rgb_s.flip(-1), None if depth_s is None else depth_s.flip(-1))
+            probs = (probs + torch.softmax(mirrored.float(), dim=1).flip(-1)) / 2
+        if s != 1.0:
+            probs = F.interpolate(probs, size=size, mode="bilinear", align_corners=False)
+        total = probs if total is None else total + probs
+    assert total is not None
+    return total / len(scales)
+
+
+def _check_scales(scales: Sequence[float]) -> tuple[float, ...]:
+    """``scales`` as a tuple of positive finite floats, or a ValueError naming the argument."""
+    try:
+        values = tuple(float(s) for s in scales)
+    except (TypeError, ValueError):
+        raise ValueError(f"scales must be a sequence of numbers, got {scales!r}") from None
+    if not values:
+        raise ValueError("scales must hold at least one factor, got none")
+    bad = [s for s in values if not (np.isfinite(s) and 0.25 <= s <= 4.0)]
+    if bad:
+        raise ValueError(f"scales must lie in [0.25, 4], got {bad}")
+    return values
 
 
 def _pick_device(device: Union[str, torch.device, None]) -> torch.device:
@@ -146,6 +181,9 @@ class Segmenter:
             grid lines up with the image as in training; 1 turns padding off.
         flip: average the class probabilities of each frame and its mirror image (twice the
             time; a little more accurate on thin collar bands, ``docs/model-card.md``).
+        scales: average the class probabilities over the frame resized by each of these
+            factors (test-time multi-scale averaging; default ``(1.0,)``, the frame as is; a
+            pass at scale s costs about s² of one at full size).
     """
 
     def __init__(
@@ -156,6 +194,7 @@ class Segmenter:
         device: Union[str, torch.device, None] = None,
         pad_multiple: int = 16,
         flip: bool = False,
+        scales: Sequence[float] = (1.0,),
     ) -> None:
         if pad_multiple < 1:
             raise ValueError(f"pad_multiple must be at least 1, got {pad_multiple}")
@@ -166,6 +205,7 @@ class Segmenter:
         self.normalization: Dict[str, Any] = validate_normalization(normalization)
         self.pad_multiple = pad_multiple
         self.flip = bool(flip)
+        self.scales = _check_scales(scales)
 
     @classmethod
     def from_checkpoint(
@@ -175,6 +215,7 @@ class Segmenter:
         *,
         pad_multiple: int = 16,
         flip: bool = False,
+        scales: Sequence[float] = (1.0,),
     ) -> Segmenter:
         """Build the checkpoint's model, load its weights and its normalisation.
 
@@ -183,6 +224,7 @@ class Segmenter:
             device: as for :class:`Segmenter`.
             pad_multiple: as for :class:`Segmenter`.
             flip: as for :class:`Segmenter`.
+            scales: as for :class:`Segmenter`.
         """
         data = load_checkpoint(path, map_location="cpu")
         model = create(data["model"]["name"], **data["model"]["kwargs"])
@@ -194,7 +236,7 @@ class Segmenter:
                 f"{data['model']['name']!r} with {data['model']['kwargs']}: {exc}"
             ) from None
         return cls(model, data["normalization"], device=device, pad_multiple=pad_multiple,
-                   flip=flip)
+                   flip=flip, scales=scales)
 
     @classmethod
     def default(
@@ -203,6 +245,7 @@ class Segmenter:
         *,
         pad_multiple: int = 16,
         flip: bool = False,
+        scales: Sequence[float] = (1.0,),
     ) -> Segmenter:
         """The model shipped with graspsel (trained on synthetic scenes only, see
         ``docs/model-card.md``).
@@ -211,6 +254,7 @@ class Segmenter:
             device: as for :class:`Segmenter`.
             pad_multiple: as for :class:`Segmenter`.
             flip: as for :class:`Segmenter`.
+            scales: as for :class:`Segmenter`.
 
         Raises:
             FileNotFoundError: the installation carries no shipped model file.
@@ -221,7 +265,8 @@ class Segmenter:
                 f"the shipped model {str(path)!r} is missing from this graspsel installation; "
                 "use Segmenter.from_checkpoint(PATH) with a checkpoint of your own"
             )
-        return cls.from_checkpoint(path, device=device, pad_multiple=pad_multiple, flip=flip)
+        return cls.from_checkpoint(path, device=device, pad_multiple=pad_multiple, flip=flip,
+                                   scales=scales)
 
     @property
     def num_classes(self) -> int:
@@ -313,7 +358,8 @@ class Segmenter:
         else:
             depth_t = self._depth_tensor(depth, size, depth_scale)
         with torch.inference_mode():
-            probs = class_probabilities(self._logits, rgb_t, depth_t, flip=self.flip)[0]
+            probs = class_probabilities(self._logits, rgb_t, depth_t, flip=self.flip,
+                                        scales=self.scales)[0]
             labels = probs.argmax(dim=0).to(torch.uint8)
         mask = labels.cpu().numpy()
         if return_probs:

@@ -30,6 +30,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--flip", action="store_true",
                    help="average each frame's class probabilities with its mirror image's "
                    "(test-time flip averaging, as Segmenter(flip=True); twice the time)")
+    p.add_argument("--scales", type=float, nargs="+", default=[1.0], metavar="S",
+                   help="average the class probabilities over the frame resized by each factor "
+                   "(test-time multi-scale averaging, as Segmenter(scales=...); default 1.0; a "
+                   "pass at scale s costs about s^2 of one at full size)")
     p.add_argument("--out", help="folder for confusion.png and metrics.json")
     p.add_argument("--device", help="torch device (default: CUDA if available)")
     p.set_defaults(func=run)
@@ -41,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
 
     scores, cm, names, frames = evaluate_checkpoint(
         args.checkpoint, args.data, args.split, data_format=args.format, device=args.device,
-        grasps=args.grasps, flip=args.flip)
+        grasps=args.grasps, flip=args.flip, scales=args.scales)
     tally = scores.get("grasps")
     if args.out:
         out = Path(args.out)
@@ -49,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
         write_json(out / "metrics.json", {**scores, "checkpoint": str(args.checkpoint),
                                           "data": str(args.data), "split": args.split,
                                           "frames": frames, "flip": args.flip,
+                                          "scales": args.scales,
                                           "confusion_matrix": cm.matrix.tolist()})
     if args.json:
         # Classes absent from both prediction and labels have IoU None, so strict JSON holds.

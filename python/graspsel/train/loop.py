@@ -10,7 +10,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Callable
 
@@ -434,6 +434,7 @@ def evaluate(
     rgb_fill: Any = (0.485, 0.456, 0.406),
     on_frame: Callable[[dict[str, Any], Tensor], None] | None = None,
     flip: bool = False,
+    scales: Sequence[float] = (1.0,),
 ) -> ConfusionMatrix:
     """Segment every frame of ``loader`` at its full size and count a confusion matrix (summed
     over processes under torch.distributed).
@@ -454,8 +455,12 @@ def evaluate(
             score the grasps the predictions give (``graspsel eval --grasps``).
         flip: average each frame's class probabilities with its mirror image's, as
             ``Segmenter(flip=True)`` does (``graspsel.segmenter.class_probabilities``).
+        scales: average the class probabilities over the frame resized by these factors, as
+            ``Segmenter(scales=...)`` does.
     """
     from graspsel.segmenter import class_probabilities
+
+    tta = flip or tuple(float(s) for s in scales) != (1.0,)
 
     was_training = model.training if isinstance(model, nn.Module) else False
     if isinstance(model, nn.Module):
@@ -475,8 +480,8 @@ def evaluate(
         rgb = batch["rgb"].to(device)
         depth = batch["depth"].to(device)
         label = batch["label"].to(device)
-        if flip:
-            pred = class_probabilities(padded, rgb, depth, flip=True).argmax(1)
+        if tta:
+            pred = class_probabilities(padded, rgb, depth, flip=flip, scales=scales).argmax(1)
         else:
             pred = padded(rgb, depth).argmax(1)
         cm.update(pred, label)
@@ -496,6 +501,7 @@ def evaluate_checkpoint(
     device: str | None = None,
     grasps: bool = False,
     flip: bool = False,
+    scales: Sequence[float] = (1.0,),
 ) -> tuple[dict[str, Any], ConfusionMatrix, list[str], int]:
     """Score a checkpoint on a dataset split as ``graspsel eval`` does: the checkpoint's model,
     normalisation and recipe sections (dataset format, modality, resize), every frame at full
@@ -510,6 +516,7 @@ def evaluate_checkpoint(
         grasps: also count the grasps ``graspsel.select`` finds on each predicted mask and on
             the labels (:class:`graspsel.metrics.GraspTally`, under ``scores["grasps"]``).
         flip: test-time flip averaging (:func:`evaluate`).
+        scales: test-time multi-scale averaging (:func:`evaluate`).
 
     Returns:
         (scores as ``ConfusionMatrix.to_dict``, the confusion matrix, class names, frames).
@@ -543,7 +550,8 @@ def evaluate_checkpoint(
                                          num_workers=config["data"]["workers"])
     on_frame, tally = _grasp_counter(dataset, config) if grasps else (None, None)
     cm = evaluate(net, loader, dev, num_classes, pad_multiple=config["eval"]["pad_multiple"],
-                  rgb_fill=ckpt["normalization"]["rgb_mean"], on_frame=on_frame, flip=flip)
+                  rgb_fill=ckpt["normalization"]["rgb_mean"], on_frame=on_frame, flip=flip,
+                  scales=scales)
     names = class_names_of(config, dataset)
     scores = cm.to_dict(names)
     if tally is not None:
