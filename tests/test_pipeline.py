@@ -285,6 +285,47 @@ def test_min_outer_prob_drops_unsure_outer_pixels_before_selection(scene):
     assert low.dropped_outer == 0
 
 
+def test_prob_fallback_selects_on_the_whole_mask_when_the_gate_costs_a_side(scene):
+    rgb = np.zeros((*scene.mask.shape, 3), np.uint8)
+    T = graspsel.default_T_base_camera()
+    plain = Pipeline(FixedMask(scene.mask), camera=scene.camera, T_base_camera=T)
+    want = plain.grasps(rgb, scene.depth)
+    assert len(want.grasps) == 2
+    # Every outer-edge pixel unsure: the gate alone leaves nothing to choose from ...
+    seg = UnsureLeft(scene.mask, scene.mask.shape[1])
+    gated = Pipeline(seg, camera=scene.camera, T_base_camera=T, min_outer_prob=0.5)
+    r = gated.grasps(rgb, scene.depth)
+    assert r.grasps == [] and not r.fell_back and r.dropped_outer > 0
+    # ... and with the fallback the grasps are the whole mask's, said so in the result.
+    both = Pipeline(seg, camera=scene.camera, T_base_camera=T, min_outer_prob=0.5,
+                    prob_fallback=True)
+    f = both.grasps(rgb, scene.depth)
+    assert [g.pixel for g in f.grasps] == [g.pixel for g in want.grasps]
+    assert [g.point_base for g in f.grasps] == [g.point_base for g in want.grasps]
+    assert f.fell_back and f.dropped_outer == 0 and f.note == ""
+    assert f.to_dict()["fell_back"] is True
+    # Where the gate keeps both sides, the fallback changes nothing.
+    column = int(np.mean(np.nonzero(scene.mask == 1)[1]))
+    half = UnsureLeft(scene.mask, column)
+    a = Pipeline(half, camera=scene.camera, T_base_camera=T, min_outer_prob=0.5)
+    b = Pipeline(half, camera=scene.camera, T_base_camera=T, min_outer_prob=0.5,
+                 prob_fallback=True)
+    ra, rb = a.grasps(rgb, scene.depth), b.grasps(rgb, scene.depth)
+    if len(ra.grasps) == 2:
+        assert not rb.fell_back and [g.pixel for g in rb.grasps] == [g.pixel for g in ra.grasps]
+    else:
+        assert rb.fell_back and [g.pixel for g in rb.grasps] == [g.pixel for g in want.grasps]
+
+
+@pytest.mark.parametrize("kwargs, kind, match", [
+    ({"prob_fallback": True}, ValueError, "needs min_outer_prob"),
+    ({"prob_fallback": 1, "min_outer_prob": 0.5}, TypeError, "True or False"),
+])
+def test_prob_fallback_is_checked(kwargs, kind, match):
+    with pytest.raises(kind, match=rf"^prob_fallback {match}|^prob_fallback.*{match}"):
+        Pipeline(FixedMask(np.zeros((4, 4), np.uint8)), **kwargs)
+
+
 @pytest.mark.parametrize("value, kind", [(-0.1, ValueError), (1.5, ValueError),
                                          ("0.5", TypeError), (True, TypeError)])
 def test_min_outer_prob_must_be_a_probability(value, kind):

@@ -39,7 +39,9 @@ class PipelineResult:
         meta: the frame's other keys when it came from :meth:`Pipeline.run` as a dict.
         dropped_outer: outer-edge pixels of ``mask`` that the selection did not see because
             their outer-edge probability was under the pipeline's ``min_outer_prob`` (0 when
-            that option is off).
+            that option is off, or when the selection fell back to the whole mask).
+        fell_back: the ``min_outer_prob`` gate left fewer than two grasps, so the grasps were
+            chosen on the model's whole mask (``prob_fallback``).
     """
 
     grasps: list[Grasp]
@@ -50,6 +52,7 @@ class PipelineResult:
     note: str = ""
     meta: dict[str, Any] = field(default_factory=dict)
     dropped_outer: int = 0
+    fell_back: bool = False
 
     def grasp(self, side: str) -> Grasp | None:
         """The grasp on ``side`` (``"left"`` or ``"right"``), or None."""
@@ -68,6 +71,7 @@ class PipelineResult:
         out["seconds"] = {k: round(float(v), 6) for k, v in self.timings.items()}
         out["note"] = self.note
         out["dropped_outer"] = int(self.dropped_outer)
+        out["fell_back"] = bool(self.fell_back)
         return out
 
 
@@ -188,6 +192,10 @@ class Pipeline:
             probability is under it are relabelled as their next most probable class before
             the selection (:func:`drop_unsure_outer`); the result's ``mask`` stays the model's
             own. Needs a segmenter that returns probabilities. None (default): off.
+        prob_fallback: with ``min_outer_prob``, a frame where the gated mask gives fewer than
+            two grasps is selected again on the model's whole mask, so the gate steers the
+            grasps onto confident pixels without costing a side (docs/experiments.md, row
+            ``B-prob-0.9-fallback``). False (default): the gated selection stands.
         **select_options: passed to ``graspsel.select_report`` (radius, min_neighbours,
             flatness, outer_label, inner_label, ...); checked here, not at the first frame.
     """
@@ -201,6 +209,7 @@ class Pipeline:
         *,
         device: Any = None,
         min_outer_prob: float | None = None,
+        prob_fallback: bool = False,
         **select_options: Any,
     ) -> None:
         if min_outer_prob is not None:
@@ -210,6 +219,13 @@ class Pipeline:
             if not 0.0 <= min_outer_prob <= 1.0:
                 raise ValueError(f"min_outer_prob must lie in 0..1, got {min_outer_prob}")
         self.min_outer_prob = None if min_outer_prob is None else float(min_outer_prob)
+        if not isinstance(prob_fallback, bool):
+            raise TypeError(f"prob_fallback must be True or False, got "
+                            f"{type(prob_fallback).__name__}")
+        if prob_fallback and min_outer_prob is None:
+            raise ValueError("prob_fallback needs min_outer_prob: without a gate there is "
+                             "nothing to fall back from")
+        self.prob_fallback = prob_fallback
         if isinstance(depth_scale, bool) or not isinstance(depth_scale, (int, float)):
             raise TypeError(f"depth_scale must be a number, got {type(depth_scale).__name__}")
         if not np.isfinite(depth_scale) or depth_scale <= 0:
@@ -374,6 +390,11 @@ class Pipeline:
         if filtering:
             seen, dropped = drop_unsure_outer(mask, probs, self.outer_label, self.min_outer_prob)
         selection = self.select(seen, depth_m)
+        fell_back = False
+        if self.prob_fallback and dropped and len(selection.grasps) < 2:
+            # The gate cost a side: the whole mask's selection, confident pixels or not.
+            seen, dropped, fell_back = mask, 0, True
+            selection = self.select(seen, depth_m)
         t3 = time.perf_counter()
         timings = {"prepare": t1 - t0, "segment": t2 - t1, "select": t3 - t2, "total": t3 - t0}
         note = self.why_not_two(selection, seen, depth_m)
@@ -382,7 +403,7 @@ class Pipeline:
                      f"{self.min_outer_prob:g})")
         return PipelineResult(list(selection.grasps), selection, mask,
                               probs if return_probabilities else None, timings, note,
-                              dropped_outer=dropped)
+                              dropped_outer=dropped, fell_back=fell_back)
 
     def run(self, frames: Iterable[Any], return_probabilities: bool = False
             ) -> Iterator[PipelineResult]:
