@@ -153,6 +153,15 @@ ROWS = [
         "pipeline", "shipped", pipeline={"min_outer_prob": 0.5}),
     Row("B-prob-0.8", "beyond", "shipped BiFCNet + selection, outer-edge prob >= 0.8",
         "pipeline", "shipped", pipeline={"min_outer_prob": 0.8}),
+    # Session 7: on the 50 test frames (scenes 250-299 of the dataset, not the trials' scenes)
+    # this gate, falling back to the ungated selection where it leaves a side without a grasp,
+    # put 99 of 100 grasps within 3 px of the true outer edge (ungated 89); the two rows below
+    # checked it in the trials (docs/experiments.md, session 7).
+    Row("B-prob-0.9", "beyond", "shipped BiFCNet + selection, outer-edge prob >= 0.9",
+        "pipeline", "shipped", pipeline={"min_outer_prob": 0.9}),
+    Row("B-prob-0.9-fallback", "beyond", "shipped BiFCNet + selection, outer-edge prob >= 0.9, "
+        "the whole mask where that leaves a side without a grasp (prob_fallback)", "pipeline",
+        "shipped", pipeline={"min_outer_prob": 0.9, "prob_fallback": True}),
     Row("B-flip", "beyond", "shipped BiFCNet (masks averaged with the mirror image's) + selection",
         "pipeline", "shipped", flip=True),
     Row("L-labels", "reference", "selection rule on the exact labels (no model)", "labels",
@@ -415,6 +424,10 @@ class CachedSegmenter:
             path.parent.mkdir(parents=True, exist_ok=True)
             with atomic_write(path, "wb") as f:
                 np.savez_compressed(f, mask=mask, probs=probs.astype(np.float16))
+            # What the file gives back, so that the row that segments a scene first sees the
+            # same probabilities as the rows that read them later: a gate such as
+            # min_outer_prob=0.9 otherwise decides pixels near 0.9 by which row ran first.
+            probs = probs.astype(np.float16).astype(np.float32)
         return (mask, probs) if return_probs else mask
 
 
@@ -488,6 +501,7 @@ def row_grasps(row: Row, scene: Any, ckpt: Path | None, out: Path) -> tuple[list
                              **row.pipeline, **row.select)
     result = pipe.grasps(scene.rgb, scene.depth)
     info.update(note=result.note, dropped_outer=result.dropped_outer,
+                fell_back=result.fell_back,
                 select_seconds=result.timings["select"], segment_seconds=seg.seconds)
     return (result.grasps if row.pick == 0 else _ranked(result.selection, row.pick)), info
 
@@ -772,6 +786,19 @@ def fill_references(lines: dict[int, dict], size: Sequence[int], cache: Path | N
     return refs
 
 
+def row_lines(row: Row, ckpt: Path | None, out: Path, record: Path | None,
+              size: Sequence[int], trial_kwargs: Mapping[str, Any] | None = None
+              ) -> tuple[dict[int, dict], dict | None]:
+    """A row's current trial lines by scene index: out/'s when it has any, else the
+    committed record's (with the record's header; None for out/'s lines)."""
+    physics = trial_key()
+    ident = row_identity(row, ckpt, physics, size, trial_kwargs)
+    lines = read_lines(out / "rows" / row.name / "trials.jsonl", ident)
+    if lines:
+        return lines, None
+    return read_record(row, ckpt, physics, size, trial_kwargs, record)
+
+
 def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Path,
               ckpts: Mapping[str, Path | None], seg: Mapping[str, dict | None],
               trial_kwargs: Mapping[str, Any] | None = None,
@@ -792,13 +819,9 @@ def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Pat
                               "eval_dataset_seed": EVAL_DATASET_SEED, "rows": {}}
     for row in rows:
         src = by_name[row.same_as] if row.same_as else row
-        ident = row_identity(src, ckpts.get(src.name), physics, size, trial_kwargs)
-        lines[row.name] = read_lines(out / "rows" / src.name / "trials.jsonl", ident)
-        recorded, rec = None, None
-        if not lines[row.name]:
-            lines[row.name], rec = read_record(src, ckpts.get(src.name), physics, size,
-                                               trial_kwargs, record)
-            recorded = rec["recorded"] if rec and lines[row.name] else None
+        lines[row.name], rec = row_lines(src, ckpts.get(src.name), out, record, size,
+                                         trial_kwargs)
+        recorded = rec["recorded"] if rec and lines[row.name] else None
         refs = fill_references(lines[row.name], size, reference_cache, trial_kwargs)
         s = summarise_row(lines[row.name], trials, refs, first)
         segm = seg.get(row.name) or (rec["segmentation"] if recorded else None)

@@ -189,6 +189,32 @@ def test_rows_are_picked_by_name_or_table():
         by["V-select"], None, "v", (4, 4), None)
 
 
+def test_cached_segmenter_gives_the_first_row_what_later_rows_read(tmp_path):
+    ex = _runner()
+
+    class Fixed:
+        num_classes = 4
+
+        def predict(self, rgb, depth, *, return_probs=False):
+            rng = np.random.default_rng(0)
+            probs = rng.dirichlet(np.ones(4), size=(6, 5)).transpose(2, 0, 1)
+            probs = probs.astype(np.float32)
+            return (probs.argmax(0).astype(np.uint8), probs) if return_probs else None
+
+    seg = ex.CachedSegmenter(Fixed(), tmp_path / "masks")
+    seg.scene = "s"
+    first_mask, first = seg.predict(None, None, return_probs=True)  # segments, writes the file
+    assert seg.seconds is not None
+    later_mask, later = seg.predict(None, None, return_probs=True)  # reads the file
+    assert seg.seconds is None
+    np.testing.assert_array_equal(first_mask, later_mask)
+    # Bit for bit: a gate on the probabilities decides alike whichever row segmented first.
+    np.testing.assert_array_equal(first, later)
+    assert first.dtype == later.dtype == np.float32
+    raw = Fixed().predict(None, None, return_probs=True)[1]
+    assert not np.array_equal(first, raw)  # the float16 file's rounding, applied to both
+
+
 def test_select_options_are_detected():
     ex = _runner()
     assert ex.select_has("flatness") and ex.select_has("radius")
