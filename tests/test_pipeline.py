@@ -486,6 +486,37 @@ def test_grasp_command_with_a_checkpoint(tmp_path, scene, tiny, capsys):
     assert d["mask"]["pixels"] == want.to_dict()["mask"]["pixels"]
 
 
+def test_grasp_command_gates_on_the_outer_edge_probability(tmp_path, monkeypatch, scene,
+                                                          capsys):
+    import json
+
+    from graspsel import cli
+    from graspsel.commands import grasp as grasp_cmd
+
+    _, files = write_frame(tmp_path, scene)
+    # Every outer-edge pixel at probability 0.3: a 0.5 gate leaves nothing ...
+    monkeypatch.setattr(grasp_cmd, "_segmenter",
+                        lambda args: UnsureLeft(scene.mask, scene.mask.shape[1]))
+    assert cli.main(["grasp", *files, "--min-outer-prob", "0.5"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["grasps"] == [] and d["dropped_outer"] > 0 and not d["fell_back"]
+    # ... the fallback chooses on the whole mask, and a gate under 0.3 drops nothing.
+    want = graspsel.select(scene.mask, scene.depth, camera=scene.camera,
+                           T_base_camera=graspsel.default_T_base_camera())
+    assert cli.main(["grasp", *files, "--min-outer-prob", "0.5", "--prob-fallback"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert [tuple(g["pixel"]) for g in d["grasps"]] == [g.pixel for g in want]
+    assert d["fell_back"] and d["dropped_outer"] == 0
+    assert cli.main(["grasp", *files, "--min-outer-prob", "0.25"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["dropped_outer"] == 0 and len(d["grasps"]) == len(want)
+    for argv, message in ((["--prob-fallback"], "--prob-fallback: needs --min-outer-prob"),
+                          (["--min-outer-prob", "1.5"], "--min-outer-prob: must lie in 0..1")):
+        assert cli.main(["grasp", *files, *argv]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"graspsel grasp: error: {message}") and err.count("\n") == 1
+
+
 def test_grasp_command_errors_are_one_line_and_write_nothing(tmp_path, monkeypatch, scene,
                                                              capsys):
     import json

@@ -50,6 +50,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--radius", type=int, default=3, help="flatness window half-width")
     p.add_argument("--min-neighbours", type=int, help="default 2*radius")
     p.add_argument("--flatness", choices=["paper", "circular"], default="paper")
+    p.add_argument("--min-outer-prob", type=float, metavar="P",
+                   help="choose grasps only among predicted outer-edge pixels of outer-edge "
+                   "probability P or more (Pipeline(min_outer_prob=P); off by default)")
+    p.add_argument("--prob-fallback", action="store_true",
+                   help="with --min-outer-prob: where that leaves a side without a grasp, "
+                   "choose on the whole mask instead (Pipeline(prob_fallback=True))")
     p.add_argument("--out", help="write the result here: JSON, or JSON Lines with --bag "
                    "(default: standard output)")
     p.add_argument("--overlay", help="single frame: write a picture of the predicted mask "
@@ -117,11 +123,18 @@ def _segmenter(args: argparse.Namespace) -> Any:
 
 
 def _select_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Pipeline's options from the flags (the selection's, and the probability gate's)."""
+    if args.prob_fallback and args.min_outer_prob is None:
+        raise ValueError("--prob-fallback: needs --min-outer-prob (the gate to fall back from)")
+    if args.min_outer_prob is not None and not 0.0 <= args.min_outer_prob <= 1.0:
+        raise ValueError(f"--min-outer-prob: must lie in 0..1, got {args.min_outer_prob}")
     return {"radius": args.radius, "min_neighbours": args.min_neighbours,
-            "flatness": args.flatness}
+            "flatness": args.flatness, "min_outer_prob": args.min_outer_prob,
+            "prob_fallback": args.prob_fallback}
 
 
 def run(args: argparse.Namespace) -> int:
+    _select_options(args)  # the flags' own errors first, before any file is read
     if args.bag:
         clash = [f for f, v in (("--rgb", args.rgb), ("--depth", args.depth),
                                 ("--overlay", args.overlay)) if v]
