@@ -965,6 +965,8 @@ def plot(summary: Mapping[str, Any], path: Path) -> Path | None:
                     (0, 0, 0), 1, cv2.LINE_AA)
         for dy, rate, colour in ((-6, s["success"], (200, 90, 20)),
                                  (6, s["well_unfolded"]["0.9"], (40, 150, 40))):
+            if not rate["n"]:
+                continue  # e.g. well unfolded without the scenes' references: nothing to draw
             lo, hi = rate["ci95"]
             cv2.line(img, (x(100 * lo), y + dy), (x(100 * hi), y + dy), colour, 2, cv2.LINE_AA)
             cv2.circle(img, (x(100 * rate["rate"]), y + dy), 5, colour, -1, cv2.LINE_AA)
@@ -1072,7 +1074,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
 
     data = None
-    if any(r.model in RECIPES for r in rows):
+    # A summary reads lines, records and cached scores only: it needs no dataset (out/ may
+    # lack one, as on a new machine).
+    if any(r.model in RECIPES for r in rows) and not args.summary_only:
         need_extra = args.train and any(RECIPES[r.model].split == "train450" for r in rows
                                         if r.model in RECIPES)
         data = prepare_data(out, extra=need_extra, size=args.size, log=log)

@@ -469,6 +469,15 @@ def test_plot_draws_the_rows_that_ran(tmp_path):
     img = cv2.imread(str(path))
     assert img is not None and img.shape[1] == 1000 and (img < 255).any()
     assert ex.plot({"rows": {"V-y": {**ran, "n": 0}}}, tmp_path / "q.png") is None
+    # A row whose scenes have no references yet has no well-unfolded rate: its success is
+    # drawn, the missing rate is not (it was a TypeError on None).
+    pending = {**ran, "well_unfolded": {"0.9": {"rate": None, "k": 0, "n": 0,
+                                                "ci95": (None, None)}}}
+    path = ex.plot({"rows": {"V-x": pending}}, tmp_path / "r.png")
+    img = cv2.imread(str(path))
+    blue = (np.abs(img.astype(int) - (200, 90, 20)).sum(axis=2) < 30).sum()
+    green = (np.abs(img.astype(int) - (40, 150, 40)).sum(axis=2) < 30).sum()
+    assert blue > 0 and green < blue / 2  # the legend's green dot only
 
 
 def test_shift_moves_the_frame_and_its_grasps_together():
