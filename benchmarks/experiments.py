@@ -422,12 +422,13 @@ class CachedSegmenter:
             from graspsel.io import atomic_write
 
             path.parent.mkdir(parents=True, exist_ok=True)
+            # The row that segments a scene first gets what the file gives the rows after it:
+            # a gate such as min_outer_prob=0.9 would otherwise decide the pixels near 0.9 by
+            # which row ran first.
+            stored = probs.astype(np.float16)
             with atomic_write(path, "wb") as f:
-                np.savez_compressed(f, mask=mask, probs=probs.astype(np.float16))
-            # What the file gives back, so that the row that segments a scene first sees the
-            # same probabilities as the rows that read them later: a gate such as
-            # min_outer_prob=0.9 otherwise decides pixels near 0.9 by which row ran first.
-            probs = probs.astype(np.float16).astype(np.float32)
+                np.savez_compressed(f, mask=mask, probs=stored)
+            probs = stored.astype(np.float32)
         return (mask, probs) if return_probs else mask
 
 
@@ -1120,9 +1121,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if row.same_as or not s["n"] or s["recorded"]:
                 continue  # nothing of out/ to keep (or it is the record's own)
             ckpt = ckpts[row.name]
-            lines = read_lines(out / "rows" / row.name / "trials.jsonl",
-                               row_identity(row, ckpt, summary["physics"],
-                                            args.size, None))
+            lines, _ = row_lines(row, ckpt, out, None, args.size)  # out/'s: not recorded
             fill_references(lines, args.size, args.reference_cache)
             write_record(row, lines, model_sha=file_sha(ckpt) if ckpt else None,
                          physics=summary["physics"], size=args.size, trial_kwargs=None,

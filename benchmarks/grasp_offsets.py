@@ -27,9 +27,10 @@ from typing import Any
 
 import numpy as np
 
+from graspsel.labels import CLASS_NAMES, OUTER_EDGE
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-CLASS_NAMES = ("background", "outer_edge", "inner_edge", "cloth")
 # Distance bins (pixels, Euclidean, to the nearest true outer-edge pixel): on the band, a
 # pixel or two off (about the band's half-width: 3.6 px wide on average), a few, and far.
 DISTANCE_BINS = (("on the edge", 0.0), ("1-2 px", 2.5), ("3-5 px", 5.5), ("over 5 px", np.inf))
@@ -44,7 +45,7 @@ def distance_bin(d: float) -> str:
 
 
 def grasp_places(label: np.ndarray, grasps: Iterable[Sequence[float]],
-                 outer: int = 1) -> list[tuple[str, str]]:
+                 outer: int = OUTER_EDGE) -> list[tuple[str, str]]:
     """(true class name, distance bin) of each grasp pixel ``(u, v, ...)`` on ``label``."""
     import cv2
 
