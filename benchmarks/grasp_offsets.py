@@ -106,7 +106,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="the experiments' folder (trial lines and the scene cache)")
     ap.add_argument("--record", type=Path, default=ex.RECORD)
     ap.add_argument("--size", type=int, nargs=2, default=(480, 640))
+    ap.add_argument("--trials", type=int, help="count scenes 0..N-1 only (default: every "
+                    "scene a row has), so a figure can be read again after more scenes ran")
     args = ap.parse_args(argv)
+    if args.trials is not None and args.trials < 1:
+        ap.error(f"--trials must be at least 1, got {args.trials}")
     known = ex.rows_by_name()
     unknown = [r for r in args.rows if r not in known]
     if unknown:
@@ -124,6 +128,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         row = known[name]
         lines, _ = ex.row_lines(row, ex.model_path(row, args.out, None), args.out, args.record,
                                 args.size)
+        if args.trials is not None:
+            lines = {i: ln for i, ln in lines.items() if i < args.trials}
         result[name] = tabulate(lines, label_of)
     print(json.dumps(result, indent=1))
     return 0

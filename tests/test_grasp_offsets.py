@@ -56,3 +56,25 @@ def test_tabulate_counts_held_grasps_per_place_and_trials_with_both_on_the_edge(
     assert t["places"] == {"outer_edge, on the edge": {"grasps": 5, "held": 4},
                            "cloth, over 5 px": {"grasps": 1, "held": 0}}
     assert list(t["places"]) == ["outer_edge, on the edge", "cloth, over 5 px"]  # class order
+
+
+def test_trials_counts_only_the_first_scenes(tmp_path, monkeypatch, capsys):
+    import json
+
+    import benchmarks.grasp_offsets as go
+
+    pytest.importorskip("torch")  # the runner module imports the model stack
+    import experiments as ex
+
+    label = _label()
+    lines = {0: {"grasps": [(5, 6), (30, 6)], "trial": {"success": True, "held": [True, True]}},
+             1: {"grasps": [(5, 6), (30, 15)], "trial": {"success": False,
+                                                         "held": [True, False]}}}
+    monkeypatch.setattr(ex, "row_lines", lambda *a, **k: (dict(lines), None))
+    monkeypatch.setattr(ex, "load_scene", lambda i, size, cache: type("S", (), {"label": label}))
+    assert go.main(["V-select", "--out", str(tmp_path), "--trials", "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["V-select"]["trials"] == 1
+    assert go.main(["V-select", "--out", str(tmp_path)]) == 0
+    assert json.loads(capsys.readouterr().out)["V-select"]["trials"] == 2
+    with pytest.raises(SystemExit):
+        go.main(["V-select", "--trials", "0"])
