@@ -226,7 +226,10 @@ class CollarSegmenter:
     num_classes = 4
 
     def predict(self, rgb, depth, *, return_probs=False):
-        return collar_example(rgb.shape[:2]).mask
+        mask = collar_example(rgb.shape[:2]).mask
+        if return_probs:  # certain of every pixel, as the commands' probability gate reads it
+            return mask, np.eye(4, dtype=np.float32)[mask].transpose(2, 0, 1)
+        return mask
 
 
 def test_cli_reads_a_bag_and_writes_json_lines_and_a_pose_bag(tmp_path, monkeypatch, capsys):

@@ -333,6 +333,22 @@ def test_min_outer_prob_must_be_a_probability(value, kind):
         Pipeline(FixedMask(np.zeros((4, 4), np.uint8)), min_outer_prob=value)
 
 
+def test_a_segmenter_without_probabilities_is_named_when_the_gate_needs_them(scene):
+    class MaskOnly:
+        num_classes = 4
+
+        def predict(self, rgb, depth, *, return_probs=False):
+            return scene.mask
+
+    rgb = np.zeros((*scene.mask.shape, 3), np.uint8)
+    assert len(Pipeline(MaskOnly()).grasps(rgb, scene.depth).grasps) == 2
+    with pytest.raises(ValueError, match=r"^segmenter: .*no \(mask, probabilities\) pair; "
+                       r"min_outer_prob needs them"):
+        Pipeline(MaskOnly(), min_outer_prob=0.9).grasps(rgb, scene.depth)
+    with pytest.raises(ValueError, match=r"return_probabilities=True asked for them"):
+        Pipeline(MaskOnly()).grasps(rgb, scene.depth, return_probabilities=True)
+
+
 def test_drop_unsure_outer_checks_the_probabilities_shape():
     from graspsel.pipeline import drop_unsure_outer
 
@@ -417,7 +433,10 @@ class CollarSegmenter:
     num_classes = 4
 
     def predict(self, rgb, depth, *, return_probs=False):
-        return collar_example(rgb.shape[:2]).mask
+        mask = collar_example(rgb.shape[:2]).mask
+        if return_probs:  # certain of every pixel, as the commands' probability gate reads it
+            return mask, np.eye(4, dtype=np.float32)[mask].transpose(2, 0, 1)
+        return mask
 
 
 def write_frame(tmp_path, scene, T=None):
@@ -475,9 +494,9 @@ def test_grasp_command_with_a_checkpoint(tmp_path, scene, tiny, capsys):
     rgb, files = write_frame(tmp_path, scene)
     assert cli.main(["grasp", *files, "--checkpoint", str(ckpt)]) == 0
     d = json.loads(capsys.readouterr().out)
-    want = Pipeline(tiny).grasps(rgb, scene.depth)
+    want = Pipeline(tiny, min_outer_prob=0.9, prob_fallback=True).grasps(rgb, scene.depth)
     assert d["mask"]["pixels"] == want.to_dict()["mask"]["pixels"]
-    assert len(d["grasps"]) == len(want.grasps)
+    assert d["grasps"] == want.to_dict()["grasps"]
     # --flip segments with the flip-averaging Segmenter of the same checkpoint.
     assert cli.main(["grasp", *files, "--checkpoint", str(ckpt), "--flip"]) == 0
     d = json.loads(capsys.readouterr().out)
@@ -491,30 +510,41 @@ def test_grasp_command_gates_on_the_outer_edge_probability(tmp_path, monkeypatch
     import json
 
     from graspsel import cli
+    from graspsel.commands import _gate
     from graspsel.commands import grasp as grasp_cmd
 
     _, files = write_frame(tmp_path, scene)
-    # Every outer-edge pixel at probability 0.3: a 0.5 gate leaves nothing ...
+    # Every outer-edge pixel at probability 0.3: a 0.5 gate without its fallback leaves nothing
     monkeypatch.setattr(grasp_cmd, "_segmenter",
                         lambda args: UnsureLeft(scene.mask, scene.mask.shape[1]))
-    assert cli.main(["grasp", *files, "--min-outer-prob", "0.5"]) == 0
+    assert cli.main(["grasp", *files, "--min-outer-prob", "0.5", "--no-prob-fallback"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["grasps"] == [] and d["dropped_outer"] > 0 and not d["fell_back"]
-    # ... the fallback chooses on the whole mask, and a gate under 0.3 drops nothing.
+    assert d["gate"] == {"min_outer_prob": 0.5, "prob_fallback": False}
+    # ... by default the gate is on at 0.9 with its fallback, which chooses on the whole mask
     want = graspsel.select(scene.mask, scene.depth, camera=scene.camera,
                            T_base_camera=graspsel.default_T_base_camera())
-    assert cli.main(["grasp", *files, "--min-outer-prob", "0.5", "--prob-fallback"]) == 0
+    assert cli.main(["grasp", *files]) == 0
     d = json.loads(capsys.readouterr().out)
+    assert d["gate"] == {"min_outer_prob": _gate.DEFAULT_MIN_OUTER_PROB, "prob_fallback": True}
     assert [tuple(g["pixel"]) for g in d["grasps"]] == [g.pixel for g in want]
     assert d["fell_back"] and d["dropped_outer"] == 0
-    assert cli.main(["grasp", *files, "--min-outer-prob", "0.25"]) == 0
-    d = json.loads(capsys.readouterr().out)
-    assert d["dropped_outer"] == 0 and len(d["grasps"]) == len(want)
-    for argv, message in ((["--prob-fallback"], "--prob-fallback: needs --min-outer-prob"),
+    # ... and a gate under 0.3, or none, drops nothing.
+    for gate in ("0.25", "off"):
+        assert cli.main(["grasp", *files, "--min-outer-prob", gate]) == 0
+        d = json.loads(capsys.readouterr().out)
+        assert d["dropped_outer"] == 0 and not d["fell_back"]
+        assert [tuple(g["pixel"]) for g in d["grasps"]] == [g.pixel for g in want]
+    assert d["gate"] == {"min_outer_prob": None, "prob_fallback": False}
+    for argv, message in ((["--min-outer-prob", "off", "--prob-fallback"],
+                           "--prob-fallback: needs the --min-outer-prob gate"),
                           (["--min-outer-prob", "1.5"], "--min-outer-prob: must lie in 0..1")):
         assert cli.main(["grasp", *files, *argv]) == 2
         err = capsys.readouterr().err
         assert err.startswith(f"graspsel grasp: error: {message}") and err.count("\n") == 1
+    with pytest.raises(SystemExit):
+        cli.main(["grasp", *files, "--min-outer-prob", "high"])
+    assert "expected a probability or 'off', got 'high'" in capsys.readouterr().err
 
 
 def test_grasp_command_errors_are_one_line_and_write_nothing(tmp_path, monkeypatch, scene,

@@ -335,6 +335,12 @@ class Pipeline:
         else:
             net_depth = depth_m
         out = self.segmenter.predict(rgb, net_depth, return_probs=probs)
+        if probs and not (isinstance(out, tuple) and len(out) == 2):
+            # A segmenter that ignores return_probs: say which option needs them.
+            why = ("min_outer_prob needs them" if self.min_outer_prob is not None
+                   else "return_probabilities=True asked for them")
+            raise ValueError(f"segmenter: predict(..., return_probs=True) returned no (mask, "
+                             f"probabilities) pair; {why}")
         mask, p = (out if probs else (out, None))
         mask = np.asarray(mask)
         if mask.shape != depth_m.shape:

@@ -9,6 +9,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from graspsel.commands import _gate
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -32,6 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="use the scene's exact labels instead of a model")
     p.add_argument("--device", default="cpu", help="torch device for the model")
     p.add_argument("--no-trial", action="store_true", help="skip the simulated trial")
+    _gate.add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -156,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
     from graspsel.pipeline import Pipeline
     from graspsel.synth import generate_scene
 
+    gate = _gate.options(args)  # the flags' own errors first
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: {out} exists and is not a folder")
@@ -173,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
     t_scene = time.perf_counter() - t0
     if oracle:
         segmenter.label = scene.label
-    pipe = Pipeline(segmenter, camera=scene.camera, T_base_camera=scene.T_base_camera)
+    pipe = Pipeline(segmenter, camera=scene.camera, T_base_camera=scene.T_base_camera, **gate)
     result = pipe.grasps(scene.rgb, scene.depth)
     metrics = mask_metrics(result.mask, scene.label)
 
@@ -199,6 +203,7 @@ def run(args: argparse.Namespace) -> int:
         "mask_vs_labels": metrics,
         "camera": scene.camera.to_dict(),
         "T_base_camera": np.asarray(scene.T_base_camera).tolist(),
+        "gate": gate,
         **body,
         "trial": trial_out,
         "seconds": {k: round(float(v), 4) for k, v in seconds.items()},

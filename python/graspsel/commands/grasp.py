@@ -9,6 +9,8 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
+from graspsel.commands import _gate
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -50,12 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--radius", type=int, default=3, help="flatness window half-width")
     p.add_argument("--min-neighbours", type=int, help="default 2*radius")
     p.add_argument("--flatness", choices=["paper", "circular"], default="paper")
-    p.add_argument("--min-outer-prob", type=float, metavar="P",
-                   help="choose grasps only among predicted outer-edge pixels of outer-edge "
-                   "probability P or more (Pipeline(min_outer_prob=P); off by default)")
-    p.add_argument("--prob-fallback", action="store_true",
-                   help="with --min-outer-prob: where that leaves a side without a grasp, "
-                   "choose on the whole mask instead (Pipeline(prob_fallback=True))")
+    _gate.add_arguments(p)
     p.add_argument("--out", help="write the result here: JSON, or JSON Lines with --bag "
                    "(default: standard output)")
     p.add_argument("--overlay", help="single frame: write a picture of the predicted mask "
@@ -124,13 +121,8 @@ def _segmenter(args: argparse.Namespace) -> Any:
 
 def _select_options(args: argparse.Namespace) -> dict[str, Any]:
     """Pipeline's options from the flags (the selection's, and the probability gate's)."""
-    if args.prob_fallback and args.min_outer_prob is None:
-        raise ValueError("--prob-fallback: needs --min-outer-prob (the gate to fall back from)")
-    if args.min_outer_prob is not None and not 0.0 <= args.min_outer_prob <= 1.0:
-        raise ValueError(f"--min-outer-prob: must lie in 0..1, got {args.min_outer_prob}")
     return {"radius": args.radius, "min_neighbours": args.min_neighbours,
-            "flatness": args.flatness, "min_outer_prob": args.min_outer_prob,
-            "prob_fallback": args.prob_fallback}
+            "flatness": args.flatness, **_gate.options(args)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -184,11 +176,12 @@ def _run_files(args: argparse.Namespace) -> int:
     camera, T, file_scale, size = _camera_file(args)
     _check_size(size, rgb, "--rgb")
     scale = args.depth_scale if args.depth_scale is not None else file_scale
+    options = _select_options(args)
     pipe = Pipeline(_segmenter(args), camera=camera, T_base_camera=T,
-                    depth_scale=0.001 if scale is None else scale, **_select_options(args))
+                    depth_scale=0.001 if scale is None else scale, **options)
     result = pipe.grasps(rgb, depth)
     out = {"rgb": str(args.rgb), "depth": str(args.depth), "camera": camera.to_dict(),
-           **result.to_dict()}
+           "gate": _gate.options(args), **result.to_dict()}
     if args.out:
         write_json(args.out, out)
     else:
@@ -288,7 +281,7 @@ def _run_bag(args: argparse.Namespace) -> int:
                     line.update(depth_stamp=frame.depth_stamp,
                                 dt=(frame.depth_stamp - frame.stamp) / 1e9,
                                 camera=None if cam is None else cam.to_dict(),
-                                **result.to_dict())
+                                gate=_gate.options(args), **result.to_dict())
                     n_two += len(result.grasps) == 2
                     if overlay_dir is not None:
                         from graspsel.overlay import write_overlay

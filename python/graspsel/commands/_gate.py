@@ -1,0 +1,48 @@
+"""The probability gate's flags, shared by `graspsel grasp` and `graspsel demo`."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+# The gate these commands use unless told otherwise: with its fallback it beat the paper's rule
+# in 500 simulated trials (418 against 391 successes; docs/experiments.md, row
+# B-prob-0.9-fallback). Pipeline's own default stays the paper's rule, so a segmenter that
+# returns no probabilities works there unchanged.
+DEFAULT_MIN_OUTER_PROB = 0.9
+
+
+def _prob_or_off(text: str) -> float | None:
+    """--min-outer-prob's value: a probability, or ``off`` for no gate."""
+    if text.strip().lower() == "off":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a probability or 'off', got {text!r}"
+                                         ) from None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--min-outer-prob", type=_prob_or_off, default=DEFAULT_MIN_OUTER_PROB,
+                   metavar="P|off",
+                   help="choose grasps only among predicted outer-edge pixels of outer-edge "
+                   f"probability P or more (Pipeline(min_outer_prob=P)); default "
+                   f"{DEFAULT_MIN_OUTER_PROB:g}, the best measured in the simulated trials "
+                   "(docs/experiments.md); 'off': the paper's rule on the whole mask")
+    p.add_argument("--prob-fallback", action=argparse.BooleanOptionalAction, default=None,
+                   help="where the --min-outer-prob gate leaves fewer than two grasps, choose "
+                   "on the whole mask instead (Pipeline(prob_fallback=True)); on by default "
+                   "while the gate is on")
+
+
+def options(args: argparse.Namespace) -> dict[str, Any]:
+    """Pipeline's ``min_outer_prob`` and ``prob_fallback`` from the flags, checked."""
+    gate = args.min_outer_prob
+    if gate is not None and not 0.0 <= gate <= 1.0:
+        raise ValueError(f"--min-outer-prob: must lie in 0..1, got {gate}")
+    if args.prob_fallback and gate is None:
+        raise ValueError("--prob-fallback: needs the --min-outer-prob gate, which is off")
+    # Unset, the fallback follows the gate: on with it, off without it.
+    fallback = (gate is not None) if args.prob_fallback is None else args.prob_fallback
+    return {"min_outer_prob": gate, "prob_fallback": fallback}
