@@ -773,13 +773,33 @@ def summarise_row(lines: Mapping[int, dict], trials: int,
     }
 
 
+def shared_references(lines: Iterable[Mapping[str, Any]], out: Path, record: Path | None,
+                      size: Sequence[int], ckpts: Mapping[str, Path | None],
+                      trial_kwargs: Mapping[str, Any] | None = None) -> dict[int, Any]:
+    """Reference coverage by scene seed, from every current trial line that has one: ``lines``
+    and every row's lines in out/ or the record. A scene's reference is the best coverage of
+    a fixed set of collar pairs in that scene (graspsel.sim.reference): it depends on the
+    scene, the physics and the trial options, never on the row, and a line is only current
+    (row_lines) when those three are this checkout's. So a row scored while the reference
+    cache was away (a new machine) takes the references another row's lines recorded."""
+    seen: list[Mapping[str, Any]] = list(lines)
+    for row in rows_by_name().values():
+        got, _ = row_lines(row, ckpts.get(row.name), out, record, size, trial_kwargs)
+        seen.extend(got.values())
+    return {int(ln["seed"]): ln["reference_coverage"] for ln in seen
+            if not ln.get("reference_pending")}
+
+
 def fill_references(lines: dict[int, dict], size: Sequence[int], cache: Path | None,
-                    trial_kwargs: Mapping[str, Any] | None = None
+                    trial_kwargs: Mapping[str, Any] | None = None,
+                    shared: Mapping[int, Any] | None = None
                     ) -> dict[int, tuple[bool, Any]]:
     """Look up the references of ``lines`` scored while theirs was pending: a line whose
-    reference has been cached since gets it (in place); returns (found, coverage) per such
-    scene index."""
-    refs = {i: cached_reference(ln["seed"], size, cache, trial_kwargs)
+    reference has been cached since, or that ``shared`` (seed -> coverage, shared_references)
+    has, gets it (in place); returns (found, coverage) per such scene index."""
+    shared = shared or {}
+    refs = {i: ((True, shared[int(ln["seed"])]) if int(ln["seed"]) in shared
+                else cached_reference(ln["seed"], size, cache, trial_kwargs))
             for i, ln in lines.items() if ln.get("reference_pending")}
     for i, (ok, cov) in refs.items():
         if ok:  # filled in since: the line's own figures use it from now on
@@ -818,12 +838,17 @@ def summarise(rows: Sequence[Row], *, trials: int, size: Sequence[int], out: Pat
     result: dict[str, Any] = {"trials": trials, "first_scene": first, "size": list(size),
                               "physics": physics,
                               "eval_dataset_seed": EVAL_DATASET_SEED, "rows": {}}
+    loaded = {}
     for row in rows:
         src = by_name[row.same_as] if row.same_as else row
-        lines[row.name], rec = row_lines(src, ckpts.get(src.name), out, record, size,
-                                         trial_kwargs)
+        loaded[row.name] = row_lines(src, ckpts.get(src.name), out, record, size, trial_kwargs)
+    shared = shared_references([ln for got, _ in loaded.values() for ln in got.values()],
+                               out, record, size, ckpts, trial_kwargs)
+    for row in rows:
+        src = by_name[row.same_as] if row.same_as else row
+        lines[row.name], rec = loaded[row.name]
         recorded = rec["recorded"] if rec and lines[row.name] else None
-        refs = fill_references(lines[row.name], size, reference_cache, trial_kwargs)
+        refs = fill_references(lines[row.name], size, reference_cache, trial_kwargs, shared)
         s = summarise_row(lines[row.name], trials, refs, first)
         segm = seg.get(row.name) or (rec["segmentation"] if recorded else None)
         s.update(table=row.table, label=row.label, paper=row.paper, model=row.model,

@@ -536,3 +536,42 @@ def test_pending_references_are_looked_up_at_summary_time(tmp_path):
     entry["key"]["version"] = REFERENCE_VERSION - 1
     (cache / "11_48x64.json").write_text(json.dumps(entry))
     assert ex.cached_reference(11, (48, 64), cache) == (False, None)
+
+
+def test_pending_references_come_from_other_rows_lines_of_the_same_scenes(tmp_path):
+    ex = _runner()
+    size = (96, 128)
+    ckpt = tmp_path / "seg.pt"
+    ckpt.write_bytes(b"model one")
+    by = ex.rows_by_name()
+    ckpts = {r.name: ex.model_path(r, tmp_path, ckpt) for r in ex.ROWS}
+    record = tmp_path / "record"
+    # L-labels knows scenes 0 and 1's references (0.55; scene 1's is None: no pair succeeded);
+    # V-random was scored while the reference cache was away.
+    known = _fake_lines(ex, by["L-labels"], ckpts["L-labels"], size, [True, True])
+    known[0]["reference_coverage"] = 0.55
+    known[1]["reference_coverage"] = None
+    ex.write_record(by["L-labels"], known, model_sha=None, physics=ex.trial_key(), size=size,
+                    trial_kwargs=None, segmentation=None, folder=record)
+    pending = _fake_lines(ex, by["V-random"], ckpts["V-random"], size, [True, True, True])
+    for ln in pending.values():
+        ln.update(reference_coverage=None, reference_pending=True)
+    path = tmp_path / "exp" / "rows" / "V-random" / "trials.jsonl"
+    path.parent.mkdir(parents=True)
+    path.write_text("".join(json.dumps(ln) + "\n" for ln in pending.values()))
+    kw = dict(trials=3, size=size, out=tmp_path / "exp", ckpts=ckpts, seg={}, record=record)
+    # Asked for V-random alone, it still finds L-labels' record: scene 0 well unfolded
+    # (0.48 >= 0.8 x 0.55, not 0.9 x 0.55), scene 1 well unfolded (nothing did better), scene 2
+    # still without a reference and left out.
+    wu = ex.summarise([by["V-random"]], **kw)["rows"]["V-random"]["well_unfolded"]
+    assert (wu["0.8"]["k"], wu["0.8"]["n"]) == (2, 2)
+    assert (wu["0.9"]["k"], wu["0.9"]["n"]) == (1, 2)
+    # A record of other physics lends nothing.
+    ex_trial_key = ex.trial_key
+    try:
+        ex.trial_key = lambda: "other"
+        assert ex.shared_references([], tmp_path / "exp", record, size, ckpts) == {}
+    finally:
+        ex.trial_key = ex_trial_key
+    assert ex.shared_references([], tmp_path / "exp", record, size, ckpts) == {100: 0.55,
+                                                                             101: None}
