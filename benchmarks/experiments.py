@@ -51,6 +51,7 @@ BASE_DATA = ROOT / "out" / "data" / "synth480v2"
 # this dataset seed (its own stream: no other dataset of the project uses it).
 EXTRA_SEED = 3
 EXTRA_COUNT = 200
+BASE_SEED = 2  # BASE_DATA's dataset seed
 # Where the trial evaluation (benchmarks/trial_eval.py --scenes 100 --out out/sim/eval100v5,
 # the kernel trial with momentum-conserving contacts: reference version 5) caches each scene's
 # best-pair reference; the experiments read it (and add to it) rather than run the reference
@@ -247,8 +248,24 @@ def _link(src: Path, dst: Path) -> None:
         os.symlink(os.path.relpath(src, dst.parent), dst)
 
 
+def _extra_scenes(out: Path, seed: int, count: int, size: Sequence[int], workers: int,
+                  log: Any) -> list[str]:
+    """``count`` scenes of dataset ``seed`` in out/data/extra_seedSEED (generated when missing,
+    resumable); their names."""
+    src = out / "data" / f"extra_seed{seed}"
+    names = [f"{i:06d}" for i in range(count)]
+    if not all((src / "meta" / f"{n}.json").exists() for n in names):
+        log(f"generating {count} scenes of seed {seed} into {src}")
+        subprocess.run([sys.executable, "-m", "graspsel.cli", "synth", "--out", str(src),
+                        "--count", str(count), "--seed", str(seed), "--size", str(size[0]),
+                        str(size[1]), "--train-fraction", "1", "--workers", str(workers),
+                        "--no-progress"], check=True)
+    return names
+
+
 def prepare_data(out: Path, base: Path = BASE_DATA, *, extra: bool = False,
-                 size: Sequence[int] = (480, 640), log: Any = print) -> Path:
+                 more: Sequence[tuple[int, int]] = (), size: Sequence[int] = (480, 640),
+                 workers: int = 1, log: Any = print) -> Path:
     """The experiments' dataset folder: links to ``base``'s frames with split files
     train150.txt (the first 150 training scenes), train.txt (all of base's), test.txt (base's),
     and with ``extra`` also EXTRA_COUNT scenes of dataset seed EXTRA_SEED (generated here,
@@ -258,7 +275,11 @@ def prepare_data(out: Path, base: Path = BASE_DATA, *, extra: bool = False,
         out: the experiments folder (data goes to out/data/).
         base: the lead's dataset.
         extra: also make the 450-image split.
+        more: further (dataset seed, count) sets, generated and linked the same way, with a
+            split trainN.txt of train450's scenes and theirs (the shipped model's stage 4:
+            ``((5, 100),)``, train550.txt); implies ``extra``.
         size: image size of the extra scenes (base's).
+        workers: processes generating extra scenes.
         log: progress lines.
     """
     from graspsel.io import atomic_write
@@ -270,23 +291,21 @@ def prepare_data(out: Path, base: Path = BASE_DATA, *, extra: bool = False,
         for sub, ext in (("rgb", "png"), ("depth", "png"), ("label", "png"), ("meta", "json")):
             _link(base / sub / f"{name}.{ext}", root / sub / f"{name}.{ext}")
     splits = {"train150": train[:150], "train": train, "test": test}
-    if extra:
-        src = out / "data" / f"extra_seed{EXTRA_SEED}"
-        names = [f"{i:06d}" for i in range(EXTRA_COUNT)]
-        if not all((src / "meta" / f"{n}.json").exists() for n in names):
-            log(f"generating {EXTRA_COUNT} scenes of seed {EXTRA_SEED} into {src}")
-            subprocess.run([sys.executable, "-m", "graspsel.cli", "synth", "--out", str(src),
-                            "--count", str(EXTRA_COUNT), "--seed", str(EXTRA_SEED), "--size",
-                            str(size[0]), str(size[1]), "--train-fraction", "1",
-                            "--no-progress"], check=True)
-        for n in names:
+    names = list(train)
+    for k, (seed, count) in enumerate(((EXTRA_SEED, EXTRA_COUNT), *more)
+                                      if extra or more else ()):
+        if seed == BASE_SEED or (k and seed == EXTRA_SEED):
+            raise ValueError(f"more: dataset seed {seed} is already in the folder")
+        src = out / "data" / f"extra_seed{seed}"
+        for n in _extra_scenes(out, seed, count, size, workers, log):
             for sub, ext in (("rgb", "png"), ("depth", "png"), ("label", "png"),
                              ("meta", "json")):
-                _link(src / sub / f"{n}.{ext}", root / sub / f"s{EXTRA_SEED}_{n}.{ext}")
-        splits["train450"] = train + [f"s{EXTRA_SEED}_{n}" for n in names]
-    for split, names in splits.items():
+                _link(src / sub / f"{n}.{ext}", root / sub / f"s{seed}_{n}.{ext}")
+            names.append(f"s{seed}_{n}")
+        splits[f"train{len(names)}"] = list(names)
+    for split, split_names in splits.items():
         with atomic_write(root / f"{split}.txt", "w") as f:
-            f.write("".join(f"{n}\n" for n in names))
+            f.write("".join(f"{n}\n" for n in split_names))
     return root
 
 
@@ -1043,6 +1062,16 @@ def pick_rows(names: Sequence[str]) -> list[Row]:
     return chosen
 
 
+def _seed_count(text: str) -> tuple[int, int]:
+    try:
+        seed, count = (int(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected SEED:COUNT, got {text!r}") from None
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"COUNT must be at least 1, got {count}")
+    return seed, count
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", nargs="+", default=["V", "beyond", "reference"],
@@ -1070,6 +1099,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--data-only", action="store_true",
                     help="only link the experiments' dataset folder (generating the 200 extra "
                     "scenes of the 450-image split) and print its path")
+    ap.add_argument("--extra-seed", type=_seed_count, action="append", default=[],
+                    metavar="SEED:COUNT", help="with --data-only: also COUNT scenes of dataset "
+                    "SEED and the split of the 450 and those (5:100: the shipped model's "
+                    "stage 4, train550.txt)")
     ap.add_argument("--write-docs", action="store_true",
                     help="write the table into docs/experiments.md, the plot to docs/img/ and "
                     "each row's trial lines from out/ into the record (--record)")
@@ -1091,7 +1124,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{time.strftime('%H:%M:%S')} {line}", file=sys.stderr, flush=True)
 
     if args.data_only:
-        print(prepare_data(out, extra=True, size=args.size, log=log))
+        print(prepare_data(out, extra=True, more=args.extra_seed, size=args.size,
+                           workers=args.workers, log=log))
         return 0
     if args.scenes_only:
         for i in range(args.trials):
@@ -1105,7 +1139,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if any(r.model in RECIPES for r in rows) and not args.summary_only:
         need_extra = args.train and any(RECIPES[r.model].split == "train450" for r in rows
                                         if r.model in RECIPES)
-        data = prepare_data(out, extra=need_extra, size=args.size, log=log)
+        data = prepare_data(out, extra=need_extra, size=args.size, workers=args.workers,
+                            log=log)
     ckpts: dict[str, Path | None] = {r.name: model_path(r, out, args.checkpoint)
                                      for r in [*ROWS, *OPTION_ROWS]}
     runnable, seg = [], {}

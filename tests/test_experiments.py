@@ -237,6 +237,27 @@ def test_prepare_data_links_frames_and_writes_splits_without_touching_the_base(t
     ex.prepare_data(tmp_path / "exp", base, log=lambda _s: None)  # again: nothing breaks
 
 
+def test_prepare_data_adds_generated_scenes_of_further_seeds_as_a_larger_split(tmp_path,
+                                                                                monkeypatch):
+    from graspsel.data.folder import read_frame
+
+    ex = _runner()
+    base = write_tiny_dataset(tmp_path / "base", n_train=3, n_test=1)
+    monkeypatch.setattr(ex, "EXTRA_COUNT", 1)
+    root = ex.prepare_data(tmp_path / "exp", base, more=((7, 1),), size=(48, 64),
+                           log=lambda _s: None)
+    four = ["0000", "0001", "0002", "s3_000000"]
+    assert (root / "train4.txt").read_text().split() == four
+    assert (root / "train5.txt").read_text().split() == [*four, "s7_000000"]
+    assert (tmp_path / "exp" / "data" / "extra_seed7" / "meta" / "000000.json").exists()
+    frame, _ = read_frame(root, "s7_000000")
+    assert frame["label"].shape == (48, 64)
+    with pytest.raises(ValueError, match=r"^more: dataset seed 3 is already in the folder"):
+        ex.prepare_data(tmp_path / "exp", base, more=((3, 2),), log=lambda _s: None)
+    with pytest.raises(SystemExit):
+        ex.main(["--data-only", "--extra-seed", "5", "--out", str(tmp_path / "cli")])
+
+
 def test_a_recipe_trains_with_graspsel_train_once_and_is_scored(tmp_path, monkeypatch):
     ex = _runner()
     base = write_tiny_dataset(tmp_path / "base", n_train=4, n_test=2)
