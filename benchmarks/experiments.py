@@ -163,6 +163,13 @@ ROWS = [
     Row("B-prob-0.9-fallback", "beyond", "shipped BiFCNet + selection, outer-edge prob >= 0.9, "
         "the whole mask where that leaves a side without a grasp (prob_fallback)", "pipeline",
         "shipped", pipeline={"min_outer_prob": 0.9, "prob_fallback": True}),
+    # Session 8: on scenes 0-299 (cached masks, no trial) trimming the predicted bands' ends
+    # before the gate put 239 of 295 pairs within 2 px of the true outer edge, against 227
+    # for the gate alone; this row checks it in the trials.
+    Row("B-tips", "beyond", "shipped BiFCNet + selection, band ends trimmed and outer-edge prob "
+        ">= 0.9, falling back to the gate alone, then the whole mask (trim_outer_tips)",
+        "pipeline", "shipped", pipeline={"min_outer_prob": 0.9, "trim_outer_tips": True,
+                                         "prob_fallback": True}),
     Row("B-flip", "beyond", "shipped BiFCNet (masks averaged with the mirror image's) + selection",
         "pipeline", "shipped", flip=True),
     Row("L-labels", "reference", "selection rule on the exact labels (no model)", "labels",
@@ -277,7 +284,7 @@ def prepare_data(out: Path, base: Path = BASE_DATA, *, extra: bool = False,
         extra: also make the 450-image split.
         more: further (dataset seed, count) sets, generated and linked the same way, with a
             split trainN.txt of train450's scenes and theirs (the shipped model's stage 4:
-            ``((5, 100),)``, train550.txt); implies ``extra``.
+            ``((5, 50),)``, train500.txt); implies ``extra``.
         size: image size of the extra scenes (base's).
         workers: processes generating extra scenes.
         log: progress lines.
@@ -1101,8 +1108,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "scenes of the 450-image split) and print its path")
     ap.add_argument("--extra-seed", type=_seed_count, action="append", default=[],
                     metavar="SEED:COUNT", help="with --data-only: also COUNT scenes of dataset "
-                    "SEED and the split of the 450 and those (5:100: the shipped model's "
-                    "stage 4, train550.txt)")
+                    "SEED and the split of the 450 and those (5:50: the shipped model's "
+                    "stage 4, train500.txt)")
     ap.add_argument("--write-docs", action="store_true",
                     help="write the table into docs/experiments.md, the plot to docs/img/ and "
                     "each row's trial lines from out/ into the record (--record)")

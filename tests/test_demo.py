@@ -70,7 +70,7 @@ def tiny_checkpoint(path, num_classes=4):
 def assert_same_values(d, img, scene, shipped):
     """The demo's JSON and overlay against the chain run here on the same scene."""
     import graspsel
-    from graspsel.commands._gate import DEFAULT_MIN_OUTER_PROB
+    from graspsel.commands._gate import DEFAULT_MIN_OUTER_PROB, DEFAULT_TRIM_OUTER_TIPS
     from graspsel.labels import IGNORE_INDEX
     from graspsel.overlay import draw_grasps
     from graspsel.pipeline import Pipeline
@@ -79,7 +79,8 @@ def assert_same_values(d, img, scene, shipped):
     if shipped:  # the demo's default: the probability gate with its fallback
         result = Pipeline(Segmenter.default(device="cpu"), camera=scene.camera,
                           T_base_camera=scene.T_base_camera,
-                          min_outer_prob=DEFAULT_MIN_OUTER_PROB, prob_fallback=True
+                          min_outer_prob=DEFAULT_MIN_OUTER_PROB,
+                          trim_outer_tips=DEFAULT_TRIM_OUTER_TIPS, prob_fallback=True
                           ).grasps(scene.rgb, scene.depth)
         mask, want = result.mask, result.grasps
     else:
@@ -126,7 +127,10 @@ def test_demo_runs_the_whole_chain_by_default(tmp_path, capsys, cached_scene, sc
     assert set(m["iou"]) == {"background", "outer_edge", "inner_edge", "cloth"}
     assert 0.0 <= m["miou"] <= 1.0 and 0.0 <= m["pixel_accuracy"] <= 1.0
     assert d["mask"]["shape"] == [96, 128]
-    assert d["gate"] == {"min_outer_prob": 0.9, "prob_fallback": True}
+    from graspsel.commands._gate import DEFAULT_TRIM_OUTER_TIPS
+
+    assert d["gate"] == {"min_outer_prob": 0.9, "trim_outer_tips": DEFAULT_TRIM_OUTER_TIPS,
+                         "prob_fallback": True}
     trial = d["trial"]
     if len(d["grasps"]) == 2:
         assert trial["run"] is True and isinstance(trial["success"], bool)

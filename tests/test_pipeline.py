@@ -317,8 +317,95 @@ def test_prob_fallback_selects_on_the_whole_mask_when_the_gate_costs_a_side(scen
         assert rb.fell_back and [g.pixel for g in rb.grasps] == [g.pixel for g in want.grasps]
 
 
+def _one_hot(mask, second=None):
+    """Class probabilities that are sure of ``mask`` (0.8) with ``second`` as the runner-up."""
+    probs = np.eye(4, dtype=np.float32)[mask].transpose(2, 0, 1) * 0.7
+    probs += 0.1  # each other class 0.1: the runner-up is the lowest class index ...
+    if second is not None:  # ... unless given
+        probs[second] += 0.05
+    return probs
+
+
+def test_drop_outer_tips_relabels_band_ends_and_stray_pieces_only():
+    from graspsel.pipeline import TIP_RADIUS, drop_outer_tips
+
+    mask = np.full((40, 120), 3, np.uint8)
+    mask[10:14, 10:110] = 1          # a band 4 px wide and 100 long
+    mask[30:33, 50:53] = 1           # a 3x3 stray piece
+    probs = _one_hot(mask, second=2)
+    out, n = drop_outer_tips(mask, probs, 1)
+    changed = out != mask
+    assert n == int(changed.sum()) > 0
+    assert set(np.unique(out[changed])) == {2}          # the runner-up class, inner edge
+    assert not (out[30:33, 50:53] == 1).any()           # the stray piece is gone
+    # Mid-band stays; each end loses at most the disc's radius of its length.
+    assert (out[10:14, 10 + TIP_RADIUS:110 - TIP_RADIUS] == 1).all()
+    assert changed[10:14, 10:12].all() and changed[10:14, 108:110].all()
+    assert not changed[:20, 12 + TIP_RADIUS:108 - TIP_RADIUS].any()
+    # The input mask is left as it was; no outer edge at all is no change.
+    assert (mask[10:14, 10:110] == 1).all()
+    blank = np.full((8, 8), 3, np.uint8)
+    assert drop_outer_tips(blank, _one_hot(blank), 1) == (blank, 0)
+
+
+@pytest.mark.parametrize("kwargs, match", [({"radius": 0}, r"^radius"),
+                                           ({"radius": 2.5}, r"^radius"),
+                                           ({"fraction": 1.5}, r"^fraction")])
+def test_drop_outer_tips_checks_its_arguments(kwargs, match):
+    from graspsel.pipeline import drop_outer_tips
+
+    mask = np.ones((8, 8), np.uint8)
+    with pytest.raises(ValueError, match=match):
+        drop_outer_tips(mask, _one_hot(mask), 1, **kwargs)
+    with pytest.raises(ValueError, match=r"^probabilities must be"):
+        drop_outer_tips(mask, np.zeros((4, 7, 8), np.float32), 1)
+
+
+class SureTips(FixedMask):
+    """FixedMask with one-hot-like probabilities, cloth as every pixel's runner-up."""
+
+    def predict(self, rgb, depth, *, return_probs=False):
+        return (self.mask, _one_hot(self.mask, second=3)) if return_probs else self.mask
+
+
+def test_trim_outer_tips_selects_on_the_trimmed_mask_and_falls_back_in_order(scene):
+    from graspsel.pipeline import drop_outer_tips, drop_unsure_outer
+
+    rgb = np.zeros((*scene.mask.shape, 3), np.uint8)
+    T = graspsel.default_T_base_camera()
+    seg = SureTips(scene.mask)
+    r = Pipeline(seg, camera=scene.camera, T_base_camera=T,
+                 trim_outer_tips=True).grasps(rgb, scene.depth)
+    probs = _one_hot(scene.mask, second=3)
+    trimmed, n = drop_outer_tips(scene.mask, probs, 1)
+    want = graspsel.select_report(trimmed, scene.depth, camera=scene.camera, T_base_camera=T)
+    assert [g.pixel for g in r.grasps] == [g.pixel for g in want.grasps]
+    assert r.dropped_outer == n > 0 and not r.fell_back
+    # With the gate too: trimmed, then gated (the 0.8 sure pixels pass a 0.5 gate) ...
+    both = Pipeline(seg, camera=scene.camera, T_base_camera=T, trim_outer_tips=True,
+                    min_outer_prob=0.5).grasps(rgb, scene.depth)
+    assert [g.pixel for g in both.grasps] == [g.pixel for g in want.grasps]
+    # ... and a gate nothing passes, with the fallback, goes to the whole mask (the gate alone
+    # drops everything too), saying so.
+    plain = graspsel.select_report(scene.mask, scene.depth, camera=scene.camera,
+                                   T_base_camera=T)
+    f = Pipeline(seg, camera=scene.camera, T_base_camera=T, trim_outer_tips=True,
+                 min_outer_prob=0.9, prob_fallback=True).grasps(rgb, scene.depth)
+    assert [g.pixel for g in f.grasps] == [g.pixel for g in plain.grasps]
+    assert f.fell_back and f.dropped_outer == 0
+    _, k = drop_unsure_outer(scene.mask, probs, 1, 0.9)
+    assert k == int((scene.mask == 1).sum())
+    # Without the fallback the trimmed, gated mask's empty selection stands, with the reason.
+    g = Pipeline(seg, camera=scene.camera, T_base_camera=T, trim_outer_tips=True,
+                 min_outer_prob=0.9).grasps(rgb, scene.depth)
+    assert g.grasps == [] and "band ends (trim_outer_tips)" in g.note
+    assert "below min_outer_prob=0.9" in g.note
+    with pytest.raises(TypeError, match=r"^trim_outer_tips must be True or False"):
+        Pipeline(seg, trim_outer_tips=1)
+
+
 @pytest.mark.parametrize("kwargs, kind, match", [
-    ({"prob_fallback": True}, ValueError, "needs min_outer_prob"),
+    ({"prob_fallback": True}, ValueError, "needs min_outer_prob or trim_outer_tips"),
     ({"prob_fallback": 1, "min_outer_prob": 0.5}, TypeError, "True or False"),
 ])
 def test_prob_fallback_is_checked(kwargs, kind, match):
@@ -517,27 +604,31 @@ def test_grasp_command_gates_on_the_outer_edge_probability(tmp_path, monkeypatch
     # Every outer-edge pixel at probability 0.3: a 0.5 gate without its fallback leaves nothing
     monkeypatch.setattr(grasp_cmd, "_segmenter",
                         lambda args: UnsureLeft(scene.mask, scene.mask.shape[1]))
-    assert cli.main(["grasp", *files, "--min-outer-prob", "0.5", "--no-prob-fallback"]) == 0
+    off = ["--no-trim-outer-tips"]  # the gate alone, whatever the trimming's default
+    assert cli.main(["grasp", *files, "--min-outer-prob", "0.5", "--no-prob-fallback",
+                     *off]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["grasps"] == [] and d["dropped_outer"] > 0 and not d["fell_back"]
-    assert d["gate"] == {"min_outer_prob": 0.5, "prob_fallback": False}
+    assert d["gate"] == {"min_outer_prob": 0.5, "trim_outer_tips": False, "prob_fallback": False}
     # ... by default the gate is on at 0.9 with its fallback, which chooses on the whole mask
+    # (the trimming, where on by default, is gated away with every other outer-edge pixel)
     want = graspsel.select(scene.mask, scene.depth, camera=scene.camera,
                            T_base_camera=graspsel.default_T_base_camera())
     assert cli.main(["grasp", *files]) == 0
     d = json.loads(capsys.readouterr().out)
-    assert d["gate"] == {"min_outer_prob": _gate.DEFAULT_MIN_OUTER_PROB, "prob_fallback": True}
+    assert d["gate"] == {"min_outer_prob": _gate.DEFAULT_MIN_OUTER_PROB,
+                         "trim_outer_tips": _gate.DEFAULT_TRIM_OUTER_TIPS, "prob_fallback": True}
     assert [tuple(g["pixel"]) for g in d["grasps"]] == [g.pixel for g in want]
     assert d["fell_back"] and d["dropped_outer"] == 0
     # ... and a gate under 0.3, or none, drops nothing.
     for gate in ("0.25", "off"):
-        assert cli.main(["grasp", *files, "--min-outer-prob", gate]) == 0
+        assert cli.main(["grasp", *files, "--min-outer-prob", gate, *off]) == 0
         d = json.loads(capsys.readouterr().out)
         assert d["dropped_outer"] == 0 and not d["fell_back"]
         assert [tuple(g["pixel"]) for g in d["grasps"]] == [g.pixel for g in want]
-    assert d["gate"] == {"min_outer_prob": None, "prob_fallback": False}
-    for argv, message in ((["--min-outer-prob", "off", "--prob-fallback"],
-                           "--prob-fallback: needs the --min-outer-prob gate"),
+    assert d["gate"] == {"min_outer_prob": None, "trim_outer_tips": False, "prob_fallback": False}
+    for argv, message in ((["--min-outer-prob", "off", "--prob-fallback", *off],
+                           "--prob-fallback: needs a filter to fall back from"),
                           (["--min-outer-prob", "1.5"], "--min-outer-prob: must lie in 0..1")):
         assert cli.main(["grasp", *files, *argv]) == 2
         err = capsys.readouterr().err

@@ -38,10 +38,10 @@ class PipelineResult:
         note: why there are fewer than two grasps ("" when there are two).
         meta: the frame's other keys when it came from :meth:`Pipeline.run` as a dict.
         dropped_outer: outer-edge pixels of ``mask`` that the selection did not see because
-            their outer-edge probability was under the pipeline's ``min_outer_prob`` (0 when
-            that option is off, or when the selection fell back to the whole mask).
-        fell_back: the ``min_outer_prob`` gate left fewer than two grasps, so the grasps were
-            chosen on the model's whole mask (``prob_fallback``).
+            the pipeline's filters relabelled them (``min_outer_prob``, ``trim_outer_tips``;
+            0 when both are off, or when the selection fell back to the whole mask).
+        fell_back: the filters left fewer than two grasps, so the grasps were chosen on a less
+            filtered mask (``prob_fallback``).
     """
 
     grasps: list[Grasp]
@@ -75,6 +75,29 @@ class PipelineResult:
         return out
 
 
+def _check_probabilities(probabilities: Any, mask: np.ndarray, outer_label: int) -> np.ndarray:
+    probs = np.asarray(probabilities)
+    if probs.ndim != 3 or probs.shape[1:] != mask.shape or probs.shape[0] <= outer_label:
+        raise ValueError(f"probabilities must be (C, H, W) with C > {outer_label} for a "
+                         f"{mask.shape} mask, got {probs.shape}")
+    return probs
+
+
+def _relabel(mask: np.ndarray, probs: np.ndarray, where: np.ndarray, outer_label: int
+             ) -> tuple[np.ndarray, int]:
+    """``mask`` with the outer-edge pixels ``where`` relabelled as their next most probable
+    class, and how many there were."""
+    n = int(where.sum())
+    if n == 0:
+        return mask, 0
+    rows, cols = np.nonzero(where)
+    p = probs[:, rows, cols].copy()
+    p[outer_label] = -np.inf
+    out = mask.copy()
+    out[rows, cols] = p.argmax(axis=0).astype(mask.dtype)
+    return out, n
+
+
 def drop_unsure_outer(mask: np.ndarray, probabilities: np.ndarray, outer_label: int,
                       min_prob: float) -> tuple[np.ndarray, int]:
     """``mask`` with each outer-edge pixel whose outer-edge probability is under ``min_prob``
@@ -89,20 +112,53 @@ def drop_unsure_outer(mask: np.ndarray, probabilities: np.ndarray, outer_label: 
         outer_label: the outer edge's label.
         min_prob: the threshold, 0..1.
     """
-    probs = np.asarray(probabilities)
-    if probs.ndim != 3 or probs.shape[1:] != mask.shape or probs.shape[0] <= outer_label:
-        raise ValueError(f"probabilities must be (C, H, W) with C > {outer_label} for a "
-                         f"{mask.shape} mask, got {probs.shape}")
-    unsure = (mask == outer_label) & (probs[outer_label] < min_prob)
-    n = int(unsure.sum())
-    if n == 0:
+    probs = _check_probabilities(probabilities, mask, outer_label)
+    return _relabel(mask, probs, (mask == outer_label) & (probs[outer_label] < min_prob),
+                    outer_label)
+
+
+# drop_outer_tips' disc and share, chosen on the 300 trial scenes of docs/experiments.md
+# (session 8, row B-tips) by how many grasps landed within 2 px of the true outer edge.
+TIP_RADIUS = 6
+TIP_FRACTION = 0.75
+
+
+def drop_outer_tips(mask: np.ndarray, probabilities: np.ndarray, outer_label: int,
+                    radius: int = TIP_RADIUS, fraction: float = TIP_FRACTION
+                    ) -> tuple[np.ndarray, int]:
+    """``mask`` without the ends of its outer-edge bands: each outer-edge pixel whose disc of
+    ``radius`` holds fewer outer-edge pixels than ``fraction`` of the 90th percentile of that
+    count over the frame's outer-edge pixels is relabelled as its next most probable class;
+    returns the mask and how many were relabelled.
+
+    Mid-band, the disc holds a stretch of band as long as its diameter; at a band's end, or on
+    a small stray piece, less. That is where the model's band most often runs on past the true
+    collar (a collar point drawn too long, a fold read as collar), and where the paper's
+    flatness tends to be lowest: on the shipped model's masks, about half of the grasps that
+    land more than 5 px off the true outer edge sit there (docs/experiments.md, session 8).
+
+    Args:
+        mask: ``uint8 (H, W)`` predicted labels.
+        probabilities: ``(C, H, W)`` class probabilities of the same frame.
+        outer_label: the outer edge's label.
+        radius: the disc's radius, pixels (1 or more).
+        fraction: the share of the typical count under which a pixel is an end, 0..1.
+    """
+    import cv2
+
+    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 1:
+        raise ValueError(f"radius must be an integer of at least 1, got {radius!r}")
+    if not 0.0 <= fraction <= 1.0:
+        raise ValueError(f"fraction must lie in 0..1, got {fraction!r}")
+    probs = _check_probabilities(probabilities, mask, outer_label)
+    outer = mask == outer_label
+    if not outer.any():
         return mask, 0
-    rows, cols = np.nonzero(unsure)
-    p = probs[:, rows, cols].copy()
-    p[outer_label] = -np.inf
-    out = mask.copy()
-    out[rows, cols] = p.argmax(axis=0).astype(mask.dtype)
-    return out, n
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    count = cv2.filter2D(outer.astype(np.float32), -1, disc.astype(np.float32),
+                         borderType=cv2.BORDER_CONSTANT)
+    typical = np.percentile(count[outer], 90)
+    return _relabel(mask, probs, outer & (count < fraction * typical), outer_label)
 
 
 def _why_not_two(selection: Selection, mask: np.ndarray, depth_m: np.ndarray,
@@ -192,10 +248,16 @@ class Pipeline:
             probability is under it are relabelled as their next most probable class before
             the selection (:func:`drop_unsure_outer`); the result's ``mask`` stays the model's
             own. Needs a segmenter that returns probabilities. None (default): off.
-        prob_fallback: with ``min_outer_prob``, a frame where the gated mask gives fewer than
-            two grasps is selected again on the model's whole mask, so the gate steers the
-            grasps onto confident pixels without costing a side (docs/experiments.md, row
-            ``B-prob-0.9-fallback``). False (default): the gated selection stands.
+        trim_outer_tips: relabel the ends of the predicted outer-edge bands (and small stray
+            pieces) as their next most probable class before the selection
+            (:func:`drop_outer_tips`), with ``min_outer_prob``'s gate after it where both are
+            given. Needs a segmenter that returns probabilities. False (default): off.
+        prob_fallback: with ``min_outer_prob`` or ``trim_outer_tips``, a frame where the
+            filtered mask gives fewer than two grasps is selected again on a less filtered one:
+            the gate alone (when both filters are on), then the model's whole mask, so the
+            filters steer the grasps onto likelier pixels without costing a side
+            (docs/experiments.md, rows ``B-prob-0.9-fallback``, ``B-tips``). False (default):
+            the filtered selection stands.
         **select_options: passed to ``graspsel.select_report`` (radius, min_neighbours,
             flatness, outer_label, inner_label, ...); checked here, not at the first frame.
     """
@@ -209,6 +271,7 @@ class Pipeline:
         *,
         device: Any = None,
         min_outer_prob: float | None = None,
+        trim_outer_tips: bool = False,
         prob_fallback: bool = False,
         **select_options: Any,
     ) -> None:
@@ -219,12 +282,14 @@ class Pipeline:
             if not 0.0 <= min_outer_prob <= 1.0:
                 raise ValueError(f"min_outer_prob must lie in 0..1, got {min_outer_prob}")
         self.min_outer_prob = None if min_outer_prob is None else float(min_outer_prob)
-        if not isinstance(prob_fallback, bool):
-            raise TypeError(f"prob_fallback must be True or False, got "
-                            f"{type(prob_fallback).__name__}")
-        if prob_fallback and min_outer_prob is None:
-            raise ValueError("prob_fallback needs min_outer_prob: without a gate there is "
-                             "nothing to fall back from")
+        for name, flag in (("trim_outer_tips", trim_outer_tips),
+                           ("prob_fallback", prob_fallback)):
+            if not isinstance(flag, bool):
+                raise TypeError(f"{name} must be True or False, got {type(flag).__name__}")
+        if prob_fallback and min_outer_prob is None and not trim_outer_tips:
+            raise ValueError("prob_fallback needs min_outer_prob or trim_outer_tips: without a "
+                             "filter there is nothing to fall back from")
+        self.trim_outer_tips = trim_outer_tips
         self.prob_fallback = prob_fallback
         if isinstance(depth_scale, bool) or not isinstance(depth_scale, (int, float)):
             raise TypeError(f"depth_scale must be a number, got {type(depth_scale).__name__}")
@@ -338,6 +403,7 @@ class Pipeline:
         if probs and not (isinstance(out, tuple) and len(out) == 2):
             # A segmenter that ignores return_probs: say which option needs them.
             why = ("min_outer_prob needs them" if self.min_outer_prob is not None
+                   else "trim_outer_tips needs them" if self.trim_outer_tips
                    else "return_probabilities=True asked for them")
             raise ValueError(f"segmenter: predict(..., return_probs=True) returned no (mask, "
                              f"probabilities) pair; {why}")
@@ -358,6 +424,24 @@ class Pipeline:
                 "graspsel.data.hha is not available"
             ) from exc
         return hha(depth_m, self.camera.matrix())
+
+    def _filtered(self, mask: np.ndarray, probs: np.ndarray) -> list[tuple[np.ndarray, int]]:
+        """The masks the selection tries, most filtered first, each with how many outer-edge
+        pixels its filters relabelled: tips trimmed and gated, then gated alone."""
+        stages = []
+        gated = None
+        if self.min_outer_prob is not None:
+            gated = drop_unsure_outer(mask, probs, self.outer_label, self.min_outer_prob)
+        if self.trim_outer_tips:
+            trimmed, n = drop_outer_tips(mask, probs, self.outer_label)
+            if self.min_outer_prob is not None:
+                trimmed, k = drop_unsure_outer(trimmed, probs, self.outer_label,
+                                               self.min_outer_prob)
+                n += k
+            stages.append((trimmed, n))
+        if gated is not None:
+            stages.append(gated)
+        return stages
 
     def select(self, mask: np.ndarray, depth_m: np.ndarray) -> Selection:
         """The selection rule alone, on a label mask and metric depth."""
@@ -389,24 +473,29 @@ class Pipeline:
         rgb = self._check_rgb(rgb)
         depth_m = self.depth_metres(depth, (rgb.shape[0], rgb.shape[1]))
         t1 = time.perf_counter()
-        filtering = self.min_outer_prob is not None
+        filtering = self.min_outer_prob is not None or self.trim_outer_tips
         mask, probs = self._segment(rgb, depth_m, hha, return_probabilities or filtering)
         t2 = time.perf_counter()
-        seen, dropped = mask, 0
-        if filtering:
-            seen, dropped = drop_unsure_outer(mask, probs, self.outer_label, self.min_outer_prob)
+        stages = self._filtered(mask, probs) if filtering else []
+        stages.append((mask, 0))
+        seen, dropped = stages[0]
         selection = self.select(seen, depth_m)
         fell_back = False
-        if self.prob_fallback and dropped and len(selection.grasps) < 2:
-            # The gate cost a side: the whole mask's selection, confident pixels or not.
-            seen, dropped, fell_back = mask, 0, True
+        for less, n in stages[1:] if self.prob_fallback else []:
+            if len(selection.grasps) >= 2 or dropped == 0:
+                break
+            # The filters cost a side: the next less filtered mask's selection.
+            seen, dropped, fell_back = less, n, True
             selection = self.select(seen, depth_m)
         t3 = time.perf_counter()
         timings = {"prepare": t1 - t0, "segment": t2 - t1, "select": t3 - t2, "total": t3 - t0}
         note = self.why_not_two(selection, seen, depth_m)
         if dropped and len(selection.grasps) < 2:
-            note += (f" ({dropped} outer-edge pixels were below min_outer_prob="
-                     f"{self.min_outer_prob:g})")
+            why = " or ".join(w for w, on in (
+                (f"below min_outer_prob={self.min_outer_prob:g}" if self.min_outer_prob
+                 is not None else "", self.min_outer_prob is not None),
+                ("band ends (trim_outer_tips)", self.trim_outer_tips)) if on)
+            note += f" ({dropped} outer-edge pixels were {why})"
         return PipelineResult(list(selection.grasps), selection, mask,
                               probs if return_probabilities else None, timings, note,
                               dropped_outer=dropped, fell_back=fell_back)
