@@ -134,8 +134,10 @@ def drop_outer_tips(mask: np.ndarray, probabilities: np.ndarray, outer_label: in
     Mid-band, the disc holds a stretch of band as long as its diameter; at a band's end, or on
     a small stray piece, less. That is where the model's band most often runs on past the true
     collar (a collar point drawn too long, a fold read as collar), and where the paper's
-    flatness tends to be lowest: on the shipped model's masks, about half of the grasps that
-    land more than 5 px off the true outer edge sit there (docs/experiments.md, session 8).
+    flatness tends to be lowest: of the gated rule's grasps on the shipped model's masks
+    (300 trial scenes), 60 % of those more than 5 px off the true outer edge sit where the
+    count is under 0.75 of the typical, against 25 % of those within 2 px of it
+    (docs/experiments.md, session 8).
 
     Args:
         mask: ``uint8 (H, W)`` predicted labels.
