@@ -1,10 +1,10 @@
 # Stage 4 of the shipped model's recipe (docs/model-card.md, session 8): the stage-3 model
-# (the shipped weights) fine-tuned for 8 more epochs on 550 scenes: stage 3's 450 and 100 fresh
+# (the shipped weights) fine-tuned for 7 more epochs on 500 scenes: stage 3's 450 and 50 fresh
 # scenes of dataset seed 5, the same 256x256 crops and loss, a short second schedule at a
 # lower rate; sized for about an hour on both cores of this CPU in float32 (no bfloat16 units).
 #
-#   python benchmarks/experiments.py --data-only --extra-seed 5:100 --workers 2
-#       # out/experiments/data/experiments gains train550.txt = train450 + those 100
+#   python benchmarks/experiments.py --data-only --extra-seed 5:50 --workers 2
+#       # out/experiments/data/experiments gains train500.txt = train450 + those 50
 #   graspsel train --config training/configs/cpu-synthetic-stage4.yaml \
 #       --data out/experiments/data/experiments \
 #       --init python/graspsel/weights/bifcnet-synthetic.pt --out runs/cpu-synthetic-stage4
@@ -23,12 +23,12 @@ model:
     decoder_stride: 2
 data:
   format: folder
-  train_split: train550
+  train_split: train500
   # watched only; the shipped weights are the last epoch's (last.pt)
   val_split: test
   workers: 0
 train:
-  epochs: 8
+  epochs: 7
   batch_size: 4
   lr: 0.003
   momentum: 0.9
