@@ -1,7 +1,9 @@
-# Stage 4 of the shipped model's recipe (docs/model-card.md, session 8): the stage-3 model
-# (the shipped weights) fine-tuned for 7 more epochs on 500 scenes: stage 3's 450 and 50 fresh
+# A stage 4 tried in session 8 and NOT shipped (docs/model-card.md): the stage-3 model (the
+# shipped weights) fine-tuned for 7 more epochs on 500 scenes: stage 3's 450 and 50 fresh
 # scenes of dataset seed 5, the same 256x256 crops and loss, a short second schedule at a
-# lower rate; sized for about an hour on both cores of this CPU in float32 (no bfloat16 units).
+# lower rate; 46 minutes on both cores of this CPU in float32 (no bfloat16 units), 1.3-1.46
+# images/s. On 40 fresh validation scenes (dataset seed 6) it scored as the shipped model
+# does (mIoU 84.44 against 84.51 %, outer edge 63.35 against 63.79 %), so it was not shipped.
 #
 #   python benchmarks/experiments.py --data-only --extra-seed 5:50 --workers 2
 #       # out/experiments/data/experiments gains train500.txt = train450 + those 50
@@ -9,10 +11,10 @@
 #       --data out/experiments/data/experiments \
 #       --init python/graspsel/weights/bifcnet-synthetic.pt --out runs/cpu-synthetic-stage4
 #
-# Why: stage 3's gain came with new scenes (the model scored 67.7 % outer-edge IoU on its own
-# training frames against 58.7 % on held-out ones after stage 2); fresh scenes again, with a
-# restart of the rate, is the cheapest lever left on a CPU. Accepted or not on 40 fresh
-# validation scenes of dataset seed 6 (model card).
+# Why it was tried: stage 3's gain came with new scenes (after stage 2 the model scored 67.7 %
+# outer-edge IoU on its own training frames against 58.7 % on held-out ones); fresh scenes
+# again, with a restart of the rate, was the cheapest lever left on a CPU. 50 scenes and 7
+# epochs were what one session could generate and train; it did not move the held-out scores.
 model:
   name: bifcnet
   backbone: resnet18_slim
