@@ -633,9 +633,9 @@ def test_grasp_command_gates_on_the_outer_edge_probability(tmp_path, monkeypatch
         assert cli.main(["grasp", *files, *argv]) == 2
         err = capsys.readouterr().err
         assert err.startswith(f"graspsel grasp: error: {message}") and err.count("\n") == 1
-    with pytest.raises(SystemExit):
-        cli.main(["grasp", *files, "--min-outer-prob", "high"])
-    assert "expected a probability or 'off', got 'high'" in capsys.readouterr().err
+    assert cli.main(["grasp", *files, "--min-outer-prob", "high"]) == 2
+    assert capsys.readouterr().err == ("graspsel grasp: error: --min-outer-prob: expected a "
+                                       "probability or 'off', got 'high'\n")
 
 
 def test_grasp_command_errors_are_one_line_and_write_nothing(tmp_path, monkeypatch, scene,

@@ -14,18 +14,22 @@ DEFAULT_TRIM_OUTER_TIPS = False
 
 
 def _prob_or_off(text: str) -> float | None:
-    """--min-outer-prob's value: a probability, or ``off`` for no gate."""
+    """--min-outer-prob's value: a probability, or ``off`` for no gate (checked with the other
+    flags, so that a bad value ends in the commands' one-line error form)."""
     if text.strip().lower() == "off":
         return None
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a probability or 'off', got {text!r}"
-                                         ) from None
+        raise ValueError(f"--min-outer-prob: expected a probability or 'off', got {text!r}"
+                         ) from None
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"--min-outer-prob: must lie in 0..1, got {value:g}")
+    return value
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--min-outer-prob", type=_prob_or_off, default=DEFAULT_MIN_OUTER_PROB,
+    p.add_argument("--min-outer-prob", default=str(DEFAULT_MIN_OUTER_PROB),
                    metavar="P|off",
                    help="choose grasps only among predicted outer-edge pixels of outer-edge "
                    f"probability P or more (Pipeline(min_outer_prob=P)); default "
@@ -45,9 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def options(args: argparse.Namespace) -> dict[str, Any]:
     """Pipeline's ``min_outer_prob``, ``trim_outer_tips`` and ``prob_fallback`` from the flags,
     checked."""
-    gate, tips = args.min_outer_prob, bool(args.trim_outer_tips)
-    if gate is not None and not 0.0 <= gate <= 1.0:
-        raise ValueError(f"--min-outer-prob: must lie in 0..1, got {gate}")
+    gate, tips = _prob_or_off(str(args.min_outer_prob)), bool(args.trim_outer_tips)
     if args.prob_fallback and gate is None and not tips:
         raise ValueError("--prob-fallback: needs a filter to fall back from (--min-outer-prob "
                          "is off and --trim-outer-tips is not given)")
