@@ -383,21 +383,30 @@ def _fake_lines(ex, row, ckpt, size, outcomes):
             for i, ok in enumerate(outcomes)}
 
 
-def test_a_record_stands_in_for_lost_trial_lines_while_it_is_current(tmp_path):
+def _rows_setup(tmp_path):
+    """The runner, a 96x128 size, a stand-in model file and each row's model path."""
     ex = _runner()
-    size = (96, 128)
     ckpt = tmp_path / "seg.pt"
     ckpt.write_bytes(b"model one")
-    by = ex.rows_by_name()
-    rows = [by["L-labels"], by["V-random"]]
     ckpts = {r.name: ex.model_path(r, tmp_path, ckpt) for r in ex.ROWS}
+    return ex, (96, 128), ckpt, ex.rows_by_name(), ckpts
+
+
+def _write_trials(out, row, lines):
+    """``lines`` as the row's trial lines in ``out``/rows/ROW/trials.jsonl."""
+    path = out / "rows" / row.name / "trials.jsonl"
+    path.parent.mkdir(parents=True)
+    path.write_text("".join(json.dumps(ln) + "\n" for ln in lines.values()))
+
+
+def test_a_record_stands_in_for_lost_trial_lines_while_it_is_current(tmp_path):
+    ex, size, ckpt, by, ckpts = _rows_setup(tmp_path)
+    rows = [by["L-labels"], by["V-random"]]
     out, record = tmp_path / "exp", tmp_path / "record"
     outcomes = {"L-labels": [True, True, False], "V-random": [True, False, False]}
     for row in rows:
         lines = _fake_lines(ex, row, ckpts[row.name], size, outcomes[row.name])
-        path = out / "rows" / row.name / "trials.jsonl"
-        path.parent.mkdir(parents=True)
-        path.write_text("".join(json.dumps(ln) + "\n" for ln in lines.values()))
+        _write_trials(out, row, lines)
         ex.write_record(row, lines, model_sha=ex.file_sha(ckpts[row.name])
                         if ckpts[row.name] else None, physics=ex.trial_key(), size=size,
                         trial_kwargs=None, segmentation={"miou": 0.7, "pixel_accuracy": 0.9},
@@ -560,12 +569,7 @@ def test_pending_references_are_looked_up_at_summary_time(tmp_path):
 
 
 def test_pending_references_come_from_other_rows_lines_of_the_same_scenes(tmp_path):
-    ex = _runner()
-    size = (96, 128)
-    ckpt = tmp_path / "seg.pt"
-    ckpt.write_bytes(b"model one")
-    by = ex.rows_by_name()
-    ckpts = {r.name: ex.model_path(r, tmp_path, ckpt) for r in ex.ROWS}
+    ex, size, _, by, ckpts = _rows_setup(tmp_path)
     record = tmp_path / "record"
     # L-labels knows scenes 0 and 1's references (0.55; scene 1's is None: no pair succeeded);
     # V-random was scored while the reference cache was away.
@@ -577,9 +581,7 @@ def test_pending_references_come_from_other_rows_lines_of_the_same_scenes(tmp_pa
     pending = _fake_lines(ex, by["V-random"], ckpts["V-random"], size, [True, True, True])
     for ln in pending.values():
         ln.update(reference_coverage=None, reference_pending=True)
-    path = tmp_path / "exp" / "rows" / "V-random" / "trials.jsonl"
-    path.parent.mkdir(parents=True)
-    path.write_text("".join(json.dumps(ln) + "\n" for ln in pending.values()))
+    _write_trials(tmp_path / "exp", by["V-random"], pending)
     kw = dict(trials=3, size=size, out=tmp_path / "exp", ckpts=ckpts, seg={}, record=record)
     # Asked for V-random alone, it still finds L-labels' record: scene 0 well unfolded
     # (0.48 >= 0.8 x 0.55, not 0.9 x 0.55), scene 1 well unfolded (nothing did better), scene 2

@@ -427,23 +427,21 @@ class Pipeline:
             ) from exc
         return hha(depth_m, self.camera.matrix())
 
-    def _filtered(self, mask: np.ndarray, probs: np.ndarray) -> list[tuple[np.ndarray, int]]:
-        """The masks the selection tries, most filtered first, each with how many outer-edge
-        pixels its filters relabelled: tips trimmed and gated, then gated alone."""
-        stages = []
-        gated = None
-        if self.min_outer_prob is not None:
-            gated = drop_unsure_outer(mask, probs, self.outer_label, self.min_outer_prob)
+    def _stages(self, mask: np.ndarray, probs: np.ndarray | None
+                ) -> Iterator[tuple[np.ndarray, int]]:
+        """The masks the selection may try, most filtered first, each with how many outer-edge
+        pixels its filters relabelled: tips trimmed and gated, gated alone, the whole mask.
+        Lazy: a fallback stage is only computed when the selection falls back to it."""
         if self.trim_outer_tips:
             trimmed, n = drop_outer_tips(mask, probs, self.outer_label)
             if self.min_outer_prob is not None:
                 trimmed, k = drop_unsure_outer(trimmed, probs, self.outer_label,
                                                self.min_outer_prob)
                 n += k
-            stages.append((trimmed, n))
-        if gated is not None:
-            stages.append(gated)
-        return stages
+            yield trimmed, n
+        if self.min_outer_prob is not None:
+            yield drop_unsure_outer(mask, probs, self.outer_label, self.min_outer_prob)
+        yield mask, 0
 
     def select(self, mask: np.ndarray, depth_m: np.ndarray) -> Selection:
         """The selection rule alone, on a label mask and metric depth."""
@@ -478,12 +476,11 @@ class Pipeline:
         filtering = self.min_outer_prob is not None or self.trim_outer_tips
         mask, probs = self._segment(rgb, depth_m, hha, return_probabilities or filtering)
         t2 = time.perf_counter()
-        stages = self._filtered(mask, probs) if filtering else []
-        stages.append((mask, 0))
-        seen, dropped = stages[0]
+        stages = self._stages(mask, probs)
+        seen, dropped = next(stages)
         selection = self.select(seen, depth_m)
         fell_back = False
-        for less, n in stages[1:] if self.prob_fallback else []:
+        for less, n in stages if self.prob_fallback else ():
             if len(selection.grasps) >= 2 or dropped == 0:
                 break
             # The filters cost a side: the next less filtered mask's selection.

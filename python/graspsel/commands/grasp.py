@@ -176,12 +176,12 @@ def _run_files(args: argparse.Namespace) -> int:
     camera, T, file_scale, size = _camera_file(args)
     _check_size(size, rgb, "--rgb")
     scale = args.depth_scale if args.depth_scale is not None else file_scale
-    options = _select_options(args)
+    gate = _gate.options(args)
     pipe = Pipeline(_segmenter(args), camera=camera, T_base_camera=T,
-                    depth_scale=0.001 if scale is None else scale, **options)
+                    depth_scale=0.001 if scale is None else scale, **_select_options(args))
     result = pipe.grasps(rgb, depth)
     out = {"rgb": str(args.rgb), "depth": str(args.depth), "camera": camera.to_dict(),
-           "gate": _gate.options(args), **result.to_dict()}
+           "gate": gate, **result.to_dict()}
     if args.out:
         write_json(args.out, out)
     else:
@@ -244,6 +244,7 @@ def _run_bag(args: argparse.Namespace) -> int:
         T = _read_T(args.T_base_camera)
     segmenter = _segmenter(args)
     options = _select_options(args)
+    gate = _gate.options(args)  # once: every frame's line says it
     pipes: dict[Any, Any] = {}
 
     def pipeline(cam: Any, scale: float | None) -> Any:
@@ -281,7 +282,7 @@ def _run_bag(args: argparse.Namespace) -> int:
                     line.update(depth_stamp=frame.depth_stamp,
                                 dt=(frame.depth_stamp - frame.stamp) / 1e9,
                                 camera=None if cam is None else cam.to_dict(),
-                                gate=_gate.options(args), **result.to_dict())
+                                gate=gate, **result.to_dict())
                     n_two += len(result.grasps) == 2
                     if overlay_dir is not None:
                         from graspsel.overlay import write_overlay
