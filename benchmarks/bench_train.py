@@ -14,6 +14,7 @@ separately per frame: with DataLoader workers it overlaps the steps.
 
     python benchmarks/bench_train.py                       # CPU defaults
     python benchmarks/bench_train.py --amp-cpu             # bfloat16 autocast on CPU
+    python benchmarks/bench_train.py --channels-last       # also each variant in NHWC
     python benchmarks/bench_train.py --device cuda --size 750 750 --backbone resnet101 --batch 8
 """
 
@@ -57,6 +58,9 @@ def parse_args(argv: List[str] | None = None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--amp-cpu", action="store_true", help="bfloat16 autocast on CPU")
     p.add_argument("--amp", action="store_true", help="float16 autocast on CUDA")
+    p.add_argument("--channels-last", action="store_true",
+                   help="also time each variant with NHWC weights (train.channels_last), in "
+                        "the same interleaved rounds")
     return p.parse_args(argv)
 
 
@@ -78,7 +82,7 @@ class Config:
     """One timed configuration: a model with its optimiser, schedule and maybe an augmenter."""
 
     def __init__(self, variant: str, adversarial: bool, args: argparse.Namespace,
-                 device: torch.device) -> None:
+                 device: torch.device, channels_last: bool = False) -> None:
         from graspsel.checkpoint import default_normalization
         from graspsel.models import create, param_groups
         from graspsel.segmenter import NormalizedModel
@@ -86,11 +90,14 @@ class Config:
         from graspsel.train.losses import SegmentationLoss
 
         torch.manual_seed(0)
-        self.name = variant + ("+adversarial" if adversarial else "")
+        self.name = variant + ("+adversarial" if adversarial else "") + (
+            "+channels_last" if channels_last else "")
         self.model = create(variant, backbone=args.backbone, num_classes=4)
         norm = default_normalization()
         norm.update(depth_mean=[1.2], depth_std=[0.3])
         self.net = TensorModel(NormalizedModel(self.model, norm)).to(device).train()
+        if channels_last:  # as graspsel.train.loop does for train.channels_last
+            self.net = self.net.to(memory_format=torch.channels_last)
         self.opt = torch.optim.SGD(param_groups(self.model, 1e-4), lr=0.01, momentum=0.9)
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, poly_schedule(10_000, 0.9))
         train = {"amp": args.amp, "amp_dtype": "float16", "amp_cpu": args.amp_cpu}
@@ -163,6 +170,8 @@ def main(argv: List[str] | None = None) -> Dict[str, Any]:
     configs = [Config(v, False, args, device) for v in args.models]
     if not args.no_adversarial and "bifcnet" in args.models:
         configs.append(Config("bifcnet", True, args, device))
+    if args.channels_last:
+        configs += [Config(v, False, args, device, channels_last=True) for v in args.models]
     batch = make_batch(args.batch, size, device)
     times: Dict[str, List[float]] = {c.name: [] for c in configs}
     for r in range(args.warmup + args.repeats):
@@ -203,6 +212,11 @@ def main(argv: List[str] | None = None) -> Dict[str, Any]:
         out["adversarial_step_ratio"] = round(
             results["bifcnet+adversarial"]["step_s_median"] / results["bifcnet"]["step_s_median"],
             3)
+    if args.channels_last:
+        # NHWC step time over NCHW step time, per variant, in the same rounds.
+        out["channels_last_step_ratio"] = {
+            v: round(results[f"{v}+channels_last"]["step_s_median"]
+                     / results[v]["step_s_median"], 3) for v in args.models}
     out["data"] = time_data(size, repeats=2)
     print(json.dumps(out, indent=2))
     return out

@@ -438,3 +438,30 @@ def test_resume_with_a_longer_schedule_trains_at_the_new_rate(data, tmp_path):
     # Poly decay halfway through a 2-epoch schedule: lr0 * 0.5 ** power.
     expected = lr0 * 0.5 ** first["config"]["train"]["poly_power"]
     assert rows[1]["lr"] == pytest.approx(expected, rel=1e-9)
+
+
+def test_channels_last_changes_the_layout_only_and_resumes_exactly(data, tmp_path):
+    # train.channels_last keeps the weights NHWC while training; the checkpoint is an ordinary
+    # one (an NCHW model loads it and computes what the NHWC one does), and an interrupted run
+    # resumes bit for bit. Training itself draws its dropout masks in memory order, so an NHWC
+    # run is an equally valid but not an identical run to an NCHW one: not compared here.
+    from graspsel.checkpoint import load_checkpoint
+    from graspsel.models import create
+    from tiny_dataset import same_state
+
+    full = train_tiny(data, tmp_path / "full", "augment.grid_every=0", "train.channels_last=true")
+    conv = [k for k, v in full.state_dict().items() if v.dim() == 4]
+    assert conv and all(full.state_dict()[k].is_contiguous(memory_format=torch.channels_last)
+                        for k in conv)
+    ckpt = load_checkpoint(tmp_path / "full" / "last.pt")
+    plain = create(ckpt["model"]["name"], **ckpt["model"]["kwargs"]).eval()
+    plain.load_state_dict(ckpt["state_dict"])
+    nhwc = full.eval()
+    g = torch.Generator().manual_seed(0)
+    rgb, depth = torch.randn(2, 3, 32, 48, generator=g), torch.rand(2, 1, 32, 48, generator=g)
+    with torch.no_grad():
+        torch.testing.assert_close(nhwc(rgb, depth), plain(rgb, depth), rtol=1e-4, atol=1e-5)
+    train_tiny(data, tmp_path / "part", "augment.grid_every=0", "train.channels_last=true",
+               "train.stop_after_epochs=1")
+    resumed = train_tiny(data, tmp_path / "part", resume=tmp_path / "part" / "last.pt")
+    assert same_state(full.state_dict(), resumed.state_dict())

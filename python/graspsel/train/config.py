@@ -70,6 +70,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "amp_cpu": Key(object, False, help="bfloat16 autocast on CPU: true, false, or auto "
                        "(where the CPU has bfloat16 units: AMX or AVX-512 BF16)"),
         "sync_bn": Key(bool, False),
+        "channels_last": Key(bool, False, help="NHWC activations and weights (oneDNN's and "
+                             "cuDNN's faster convolution layout)"),
         "seed": Key(int, 0),
         "deterministic": Key(bool, False),
         "threads": Key(int, None, nullable=True),

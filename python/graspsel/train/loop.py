@@ -751,6 +751,10 @@ def main(config: Mapping[str, Any], data: str | Path, out: str | Path, *,
         if t["sync_bn"] and procs.distributed:
             model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
         net = TensorModel(NormalizedModel(model, normalization)).to(device)
+        if t["channels_last"]:
+            # Only the 4-D weights change layout; every convolution then returns NHWC, the
+            # layout oneDNN's and cuDNN's fast kernels work in (docs/training.md measures it).
+            net = net.to(memory_format=torch.channels_last)
         train_model: nn.Module = net
         if procs.distributed:
             ids = [device.index] if device.type == "cuda" else None
