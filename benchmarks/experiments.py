@@ -172,6 +172,12 @@ ROWS = [
                                          "prob_fallback": True}),
     Row("B-flip", "beyond", "shipped BiFCNet (masks averaged with the mirror image's) + selection",
         "pipeline", "shipped", flip=True),
+    # Session 9: the two changes that each beat V-select on scenes 0-99 (B-flip 82 %, B-tips
+    # 84 %, against 76 %), together.
+    Row("B-flip-tips", "beyond", "shipped BiFCNet (masks averaged with the mirror image's) + "
+        "selection, band ends trimmed and outer-edge prob >= 0.9 with the fallbacks", "pipeline",
+        "shipped", pipeline={"min_outer_prob": 0.9, "trim_outer_tips": True,
+                             "prob_fallback": True}, flip=True),
     Row("L-labels", "reference", "selection rule on the exact labels (no model)", "labels",
         None),
 ]
