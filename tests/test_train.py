@@ -28,6 +28,7 @@ from tiny_dataset import (  # noqa: E402
     TINY,
     check_resume_is_exact,
     one_torch_thread,  # noqa: F401 (an autouse fixture: one torch thread per test)
+    same_state,
     segmenter_confusion,
     train_tiny,
     write_tiny_dataset,
@@ -447,12 +448,10 @@ def test_channels_last_changes_the_layout_only_and_resumes_exactly(data, tmp_pat
     # run is an equally valid but not an identical run to an NCHW one: not compared here.
     from graspsel.checkpoint import load_checkpoint
     from graspsel.models import create
-    from tiny_dataset import same_state
 
     full = train_tiny(data, tmp_path / "full", "augment.grid_every=0", "train.channels_last=true")
-    conv = [k for k, v in full.state_dict().items() if v.dim() == 4]
-    assert conv and all(full.state_dict()[k].is_contiguous(memory_format=torch.channels_last)
-                        for k in conv)
+    conv = [v for v in full.state_dict().values() if v.dim() == 4]
+    assert conv and all(v.is_contiguous(memory_format=torch.channels_last) for v in conv)
     ckpt = load_checkpoint(tmp_path / "full" / "last.pt")
     plain = create(ckpt["model"]["name"], **ckpt["model"]["kwargs"]).eval()
     plain.load_state_dict(ckpt["state_dict"])
