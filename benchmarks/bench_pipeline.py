@@ -14,7 +14,7 @@ The real Kinect frames of ../shared/data/real, where present, are timed too (and
 ``--overlays DIR`` drawn there, as in docs/img/).
 
     .venv/bin/python benchmarks/bench_pipeline.py [--repeats 5] [--size 480 640] [--threads 1]
-        [--checkpoint C] [--overlays docs/img]
+        [--checkpoint C] [--overlays docs/img] [--channels-last]
 """
 
 from __future__ import annotations
@@ -31,19 +31,21 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def load_model(checkpoint: str | None, seed: int) -> tuple[object, dict]:
+def load_model(checkpoint: str | None, seed: int,
+               channels_last: bool = False) -> tuple[object, dict]:
     import torch
 
     from graspsel.segmenter import Segmenter
 
     if checkpoint:
-        return Segmenter.from_checkpoint(checkpoint, device="cpu"), {"checkpoint": checkpoint}
+        return (Segmenter.from_checkpoint(checkpoint, device="cpu", channels_last=channels_last),
+                {"checkpoint": checkpoint})
     try:
         import hashlib
 
         from graspsel.segmenter import default_weights_path
 
-        seg = Segmenter.default(device="cpu")
+        seg = Segmenter.default(device="cpu", channels_last=channels_last)
         path = default_weights_path()
         return seg, {"shipped_model": str(path), "bytes": path.stat().st_size,
                      "sha256": hashlib.sha256(path.read_bytes()).hexdigest()[:16],
@@ -55,7 +57,8 @@ def load_model(checkpoint: str | None, seed: int) -> tuple[object, dict]:
 
         torch.manual_seed(seed)
         model = create("bifcnet", backbone="resnet18")
-        return Segmenter(model, default_normalization(), device="cpu"), {
+        return Segmenter(model, default_normalization(), device="cpu",
+                         channels_last=channels_last), {
             "untrained": "bifcnet resnet18, seeded", "why": f"no shipped model ({exc})"}
 
 
@@ -129,6 +132,9 @@ def main() -> None:
     ap.add_argument("--checkpoint")
     ap.add_argument("--overlays", type=Path, help="write the real frames' overlays here "
                     "(real_NAME.png)")
+    ap.add_argument("--channels-last", action="store_true",
+                    help="also time Segmenter(channels_last=True), its runs interleaved with "
+                    "the NCHW ones, and print its segmentation time's ratio to theirs")
     args = ap.parse_args()
 
     import numpy as np
@@ -141,12 +147,24 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     segmenter, model_info = load_model(args.checkpoint, seed=0)
+    # The same weights (the seeded model again when nothing is shipped) in the NHWC layout.
+    nhwc = (load_model(args.checkpoint, seed=0, channels_last=True)[0]
+            if args.channels_last else None)
     per_scene = []
     for seed in range(args.scenes):
         scene = generate_scene(seed, size=tuple(args.size))
         pipe = Pipeline(segmenter, camera=scene.camera, T_base_camera=scene.T_base_camera)
         pipe.grasps(scene.rgb, scene.depth)  # warm-up: first-call allocations
-        runs = [pipe.grasps(scene.rgb, scene.depth) for _ in range(args.repeats)]
+        runs, runs_cl = [], []
+        pipe_cl = (None if nhwc is None else
+                   Pipeline(nhwc, camera=scene.camera, T_base_camera=scene.T_base_camera))
+        if pipe_cl is not None:
+            pipe_cl.grasps(scene.rgb, scene.depth)
+        for _ in range(args.repeats):
+            # Interleaved, so that a change in the machine's load falls on both layouts.
+            runs.append(pipe.grasps(scene.rgb, scene.depth))
+            if pipe_cl is not None:
+                runs_cl.append(pipe_cl.grasps(scene.rgb, scene.depth))
         timings = {k: statistics.median(r.timings[k] for r in runs)
                    for k in ("prepare", "segment", "select", "total")}
         depth_m = pipe.depth_metres(scene.depth, scene.depth.shape)
@@ -157,6 +175,13 @@ def main() -> None:
             on_labels.append(time.perf_counter() - t0)
         select_labels = statistics.median(on_labels)
         seg = timings["segment"]
+        layout = {}
+        if runs_cl:
+            seg_cl = statistics.median(r.timings["segment"] for r in runs_cl)
+            layout = {"channels_last": {
+                "segment_s": round(seg_cl, 6),
+                "segment_ratio": round(seg_cl / seg, 4),
+                "labels_differ_px": int((runs_cl[0].mask != runs[0].mask).sum())}}
         per_scene.append({
             "seed": seed,
             "seconds": {k: round(v, 6) for k, v in timings.items()},
@@ -165,6 +190,7 @@ def main() -> None:
             "select_share_on_labels": round(select_labels / (seg + select_labels), 6),
             "grasps_on_prediction": len(runs[0].grasps),
             "grasps_on_labels": len(pipe.select(scene.label, depth_m).grasps),
+            **layout,
         })
     real = real_frames(segmenter, max(1, args.repeats // 2), args.overlays)
     seg = statistics.median(s["seconds"]["segment"] for s in per_scene)
@@ -185,6 +211,12 @@ def main() -> None:
                    "select_on_labels_s": round(sel_l, 6),
                    "select_share": round(sel / (seg + sel), 6),
                    "select_share_on_labels": round(sel_l / (seg + sel_l), 6)},
+        **({"channels_last": {
+            "segment_s": round(statistics.median(
+                s["channels_last"]["segment_s"] for s in per_scene), 6),
+            "segment_ratio_median": round(statistics.median(
+                s["channels_last"]["segment_ratio"] for s in per_scene), 4)}}
+           if args.channels_last else {}),
         "target": "selection under 1 % of segmentation + selection",
         "meets_target": worst < 0.01,
         "per_scene": per_scene,

@@ -139,7 +139,7 @@ def test_a_checkpoint_path_is_loaded(tmp_path, tiny):
 def test_without_a_shipped_model_the_error_says_so(monkeypatch):
     from graspsel.segmenter import Segmenter
 
-    def missing(device=None, flip=False):
+    def missing(device=None, flip=False, channels_last=False):
         raise FileNotFoundError("python/graspsel/weights/bifcnet-synthetic.pt")
 
     monkeypatch.setattr(Segmenter, "default", staticmethod(missing), raising=False)
@@ -590,6 +590,13 @@ def test_grasp_command_with_a_checkpoint(tmp_path, scene, tiny, capsys):
     flipped = Segmenter.from_checkpoint(ckpt, device="cpu", flip=True)
     want = Pipeline(flipped).grasps(rgb, scene.depth)
     assert d["mask"]["pixels"] == want.to_dict()["mask"]["pixels"]
+    # --channels-last segments with the NHWC Segmenter of the same checkpoint.
+    assert cli.main(["grasp", *files, "--checkpoint", str(ckpt), "--channels-last"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    nhwc = Segmenter.from_checkpoint(ckpt, device="cpu", channels_last=True)
+    assert nhwc.channels_last
+    want = Pipeline(nhwc).grasps(rgb, scene.depth)
+    assert d["mask"]["pixels"] == want.to_dict()["mask"]["pixels"]
 
 
 def test_grasp_command_gates_on_the_outer_edge_probability(tmp_path, monkeypatch, scene,
@@ -645,7 +652,7 @@ def test_grasp_command_errors_are_one_line_and_write_nothing(tmp_path, monkeypat
     from graspsel import cli
     from graspsel.segmenter import Segmenter
 
-    def missing(device=None, flip=False):
+    def missing(device=None, flip=False, channels_last=False):
         raise FileNotFoundError("no weights here")
 
     monkeypatch.setattr(Segmenter, "default", staticmethod(missing), raising=False)

@@ -109,6 +109,23 @@ def test_segmenter_flip_averages_the_frame_and_its_mirror(trained, ckpt, segment
     assert not segmenter.flip and flipped.flip
 
 
+def test_segmenter_channels_last_changes_the_layout_not_the_result(trained, ckpt, segmenter):
+    model, _ = trained
+    rgb, depth_mm = frame()
+    nhwc = Segmenter.from_checkpoint(ckpt, device="cpu", channels_last=True)
+    weights = [p for p in nhwc.module.parameters() if p.dim() == 4]
+    # (A 1x1 kernel or a single input channel is laid out the same in both formats.)
+    assert weights and all(p.is_contiguous(memory_format=torch.channels_last)
+                           and not p.is_contiguous()
+                           for p in weights if p.shape[1] > 1 and p.shape[-1] > 1)
+    assert all(p.is_contiguous() for p in segmenter.module.parameters())
+    mask, probs = nhwc.predict(rgb, depth_mm, depth_scale=0.001, return_probs=True)
+    expected = reference_probs(model, rgb, depth_mm * 0.001, NORM)
+    np.testing.assert_allclose(probs, expected, atol=1e-4)  # NHWC kernels sum in another order
+    assert np.array_equal(mask, probs.argmax(0))
+    assert nhwc.channels_last and not segmenter.channels_last
+
+
 def test_segmenter_checkpoint_contents(ckpt):
     data = load_checkpoint(ckpt)
     assert data["format"] == "graspsel-checkpoint" and data["version"] == 1

@@ -208,7 +208,7 @@ def _as_camera(camera: Any) -> Camera | None:
     )
 
 
-def _default_segmenter(device: Any, flip: bool = False) -> Any:
+def _default_segmenter(device: Any, flip: bool = False, channels_last: bool = False) -> Any:
     """``Segmenter.default()``, with an error that says what to do when no model ships."""
     require("torch")  # without torch: an error naming the extra, not "No module named torch"
     from graspsel.segmenter import Segmenter
@@ -217,7 +217,7 @@ def _default_segmenter(device: Any, flip: bool = False) -> Any:
     try:
         if default is None:
             raise FileNotFoundError("this graspsel has no Segmenter.default()")
-        return default(device=device, flip=flip)
+        return default(device=device, flip=flip, channels_last=channels_last)
     except FileNotFoundError as exc:
         raise FileNotFoundError(
             f"segmenter: no shipped model found ({exc}); pass segmenter= a graspsel.Segmenter "

@@ -184,6 +184,10 @@ class Segmenter:
         scales: average the class probabilities over the frame resized by each of these
             factors (test-time multi-scale averaging; default ``(1.0,)``, the frame as is; a
             pass at scale s costs about s² of one at full size).
+        channels_last: hold the weights in the channels-last (NHWC) memory layout, so the
+            convolutions run oneDNN's NHWC kernels (on this project's 2-core CPU a 480x640
+            frame took 0.77 of the NCHW time with the same labels, ``docs/model-card.md``;
+            off by default, since the gain depends on the CPU and is unmeasured on GPUs).
     """
 
     def __init__(
@@ -195,11 +199,17 @@ class Segmenter:
         pad_multiple: int = 16,
         flip: bool = False,
         scales: Sequence[float] = (1.0,),
+        channels_last: bool = False,
     ) -> None:
         if pad_multiple < 1:
             raise ValueError(f"pad_multiple must be at least 1, got {pad_multiple}")
         self.device = _pick_device(device)
         self.module = NormalizedModel(model, normalization).to(self.device).eval()
+        self.channels_last = bool(channels_last)
+        if self.channels_last:
+            # Only the weights change layout: a convolution whose weight is channels-last
+            # computes in NHWC and hands NHWC on, so the NCHW input needs no conversion.
+            self.module = self.module.to(memory_format=torch.channels_last)
         if self.module.num_classes > 256:
             raise ValueError("a uint8 label mask holds at most 256 classes")
         self.normalization: Dict[str, Any] = validate_normalization(normalization)
@@ -216,6 +226,7 @@ class Segmenter:
         pad_multiple: int = 16,
         flip: bool = False,
         scales: Sequence[float] = (1.0,),
+        channels_last: bool = False,
     ) -> Segmenter:
         """Build the checkpoint's model, load its weights and its normalisation.
 
@@ -225,6 +236,7 @@ class Segmenter:
             pad_multiple: as for :class:`Segmenter`.
             flip: as for :class:`Segmenter`.
             scales: as for :class:`Segmenter`.
+            channels_last: as for :class:`Segmenter`.
         """
         data = load_checkpoint(path, map_location="cpu")
         model = create(data["model"]["name"], **data["model"]["kwargs"])
@@ -236,7 +248,7 @@ class Segmenter:
                 f"{data['model']['name']!r} with {data['model']['kwargs']}: {exc}"
             ) from None
         return cls(model, data["normalization"], device=device, pad_multiple=pad_multiple,
-                   flip=flip, scales=scales)
+                   flip=flip, scales=scales, channels_last=channels_last)
 
     @classmethod
     def default(
@@ -246,6 +258,7 @@ class Segmenter:
         pad_multiple: int = 16,
         flip: bool = False,
         scales: Sequence[float] = (1.0,),
+        channels_last: bool = False,
     ) -> Segmenter:
         """The model shipped with graspsel (trained on synthetic scenes only, see
         ``docs/model-card.md``).
@@ -255,6 +268,7 @@ class Segmenter:
             pad_multiple: as for :class:`Segmenter`.
             flip: as for :class:`Segmenter`.
             scales: as for :class:`Segmenter`.
+            channels_last: as for :class:`Segmenter`.
 
         Raises:
             FileNotFoundError: the installation carries no shipped model file.
@@ -266,7 +280,7 @@ class Segmenter:
                 "use Segmenter.from_checkpoint(PATH) with a checkpoint of your own"
             )
         return cls.from_checkpoint(path, device=device, pad_multiple=pad_multiple, flip=flip,
-                                   scales=scales)
+                                   scales=scales, channels_last=channels_last)
 
     @property
     def num_classes(self) -> int:

@@ -45,6 +45,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--flip", action="store_true",
                    help="average the masks of each frame and its mirror image (test-time flip "
                    "averaging: twice the segmentation time, a little more accurate collar edges)")
+    p.add_argument("--channels-last", action="store_true",
+                   help="hold the model in the NHWC memory layout (the same masks; on the "
+                   "project's 2-core CPU about 0.8 of the segmentation time)")
     p.add_argument("--T-base-camera", dest="T_base_camera",
                    help="JSON: a 4x4 matrix, or an object with 'T_base_camera'")
     p.add_argument("--depth-scale", type=float, help="metres per unit of integer depth "
@@ -108,13 +111,14 @@ def _segmenter(args: argparse.Namespace) -> Any:
         from graspsel.segmenter import Segmenter
 
         try:
-            return Segmenter.from_checkpoint(args.checkpoint, device=device, flip=args.flip)
+            return Segmenter.from_checkpoint(args.checkpoint, device=device, flip=args.flip,
+                                             channels_last=args.channels_last)
         except (ValueError, KeyError, RuntimeError) as exc:
             raise ValueError(f"--checkpoint: {args.checkpoint}: {exc}") from None
     from graspsel.pipeline import _default_segmenter
 
     try:
-        return _default_segmenter(device, flip=args.flip)
+        return _default_segmenter(device, flip=args.flip, channels_last=args.channels_last)
     except FileNotFoundError as exc:
         raise FileNotFoundError(f"--checkpoint: not given, and {exc}") from None
 
