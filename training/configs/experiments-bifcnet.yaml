@@ -29,7 +29,11 @@ train:
   poly_power: 0.9
   warmup_iters: 50
   seed: 0
-  threads: 1
+  # Both cores and the NHWC layout (docs/training.md): 1.8 images/s for the RGB-only row here
+  # against 0.9 with one thread beside other work (session 10); the runs before then used one
+  # thread and NCHW.
+  threads: 2
+  channels_last: true
   amp_cpu: auto  # bfloat16 where the CPU has AMX or AVX-512 BF16, else float32
   eval_every: 5
   progress: false
