@@ -20,6 +20,7 @@ The real Kinect frames of ../shared/data/real, where present, are timed too (and
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -31,21 +32,19 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def load_model(checkpoint: str | None, seed: int,
-               channels_last: bool = False) -> tuple[object, dict]:
+def load_model(checkpoint: str | None, seed: int) -> tuple[object, dict]:
     import torch
 
     from graspsel.segmenter import Segmenter
 
     if checkpoint:
-        return (Segmenter.from_checkpoint(checkpoint, device="cpu", channels_last=channels_last),
-                {"checkpoint": checkpoint})
+        return Segmenter.from_checkpoint(checkpoint, device="cpu"), {"checkpoint": checkpoint}
     try:
         import hashlib
 
         from graspsel.segmenter import default_weights_path
 
-        seg = Segmenter.default(device="cpu", channels_last=channels_last)
+        seg = Segmenter.default(device="cpu")
         path = default_weights_path()
         return seg, {"shipped_model": str(path), "bytes": path.stat().st_size,
                      "sha256": hashlib.sha256(path.read_bytes()).hexdigest()[:16],
@@ -57,8 +56,7 @@ def load_model(checkpoint: str | None, seed: int,
 
         torch.manual_seed(seed)
         model = create("bifcnet", backbone="resnet18")
-        return Segmenter(model, default_normalization(), device="cpu",
-                         channels_last=channels_last), {
+        return Segmenter(model, default_normalization(), device="cpu"), {
             "untrained": "bifcnet resnet18, seeded", "why": f"no shipped model ({exc})"}
 
 
@@ -142,14 +140,15 @@ def main() -> None:
 
     import graspsel
     from graspsel.pipeline import Pipeline
+    from graspsel.segmenter import Segmenter
     from graspsel.synth import generate_scene
 
     if args.threads:
         torch.set_num_threads(args.threads)
     segmenter, model_info = load_model(args.checkpoint, seed=0)
-    # The same weights (the seeded model again when nothing is shipped) in the NHWC layout.
-    nhwc = (load_model(args.checkpoint, seed=0, channels_last=True)[0]
-            if args.channels_last else None)
+    # The same weights in the NHWC layout: a copy, since the layout change is made in place.
+    nhwc = (Segmenter(copy.deepcopy(segmenter.module.model), segmenter.normalization,
+                      device="cpu", channels_last=True) if args.channels_last else None)
     per_scene = []
     for seed in range(args.scenes):
         scene = generate_scene(seed, size=tuple(args.size))

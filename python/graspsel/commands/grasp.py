@@ -46,8 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="average the masks of each frame and its mirror image (test-time flip "
                    "averaging: twice the segmentation time, a little more accurate collar edges)")
     p.add_argument("--channels-last", action="store_true",
-                   help="hold the model in the NHWC memory layout (the same masks; on the "
-                   "project's 2-core CPU about 0.8 of the segmentation time)")
+                   help="hold the model in the NHWC memory layout (the same computation, summed in "
+                   "another order; on the project's 2-core CPU about 0.8 of the segmentation "
+                   "time)")
     p.add_argument("--T-base-camera", dest="T_base_camera",
                    help="JSON: a 4x4 matrix, or an object with 'T_base_camera'")
     p.add_argument("--depth-scale", type=float, help="metres per unit of integer depth "
