@@ -111,9 +111,12 @@ def test_every_declared_dependency_is_imported_by_the_code():
     unused = sorted({_dist(r) for r in declared if _module(r) not in used})
     assert unused == [], f"declared but never imported by python/: {unused}"
     test_side = _imported_modules([ROOT / "tests", ROOT / "benchmarks"])
+    # Tools the Makefile runs, and what in it shows that it runs them.
+    used_by_make = {"ruff": "ruff check", "mypy": "mypy.stubtest", "pytest-xdist": "pytest -q -n"}
+    makefile = (ROOT / "Makefile").read_text()
     for req in PYPROJECT["dependency-groups"]["dev"]:
         dist = _dist(req)
-        tool = dist in ("ruff", "mypy") and dist in (ROOT / "Makefile").read_text()
+        tool = dist in used_by_make and used_by_make[dist] in makefile
         assert tool or _module(req) in test_side, f"dev group: {dist} is never used"
 
 
