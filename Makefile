@@ -67,9 +67,9 @@ stubtest: dev $(TEST_DEPS)
 
 # pytest-xdist runs the tests in PYTEST_WORKERS processes (auto: one per CPU), a test module
 # to a process so that module fixtures are built once, with one torch thread each so that
-# the processes do not fight over the cores (on this 2-core CI machine: 465 s serially, 290 s
-# in two processes). The slowest tests are listed so that a suite creeping towards CI's
-# budget shows where.
+# the processes do not fight over the cores (on the 2-core development machine: 465 s
+# serially, 290 s in two processes). The slowest tests are listed so that a suite creeping
+# towards CI's budget shows where.
 PYTEST_WORKERS ?= auto
 py-test: dev $(TEST_DEPS)
 	OMP_NUM_THREADS=1 .venv/bin/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadscope \
