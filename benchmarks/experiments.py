@@ -256,7 +256,8 @@ def file_sha(path: Path) -> str:
 # --- data ------------------------------------------------------------------------------------
 
 def _link(src: Path, dst: Path) -> None:
-    if not dst.exists():
+    # lexists: a link whose scene is not generated yet (a dataset filled in later) is kept.
+    if not os.path.lexists(dst):
         dst.parent.mkdir(parents=True, exist_ok=True)
         os.symlink(os.path.relpath(src, dst.parent), dst)
 

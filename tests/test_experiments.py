@@ -237,6 +237,29 @@ def test_prepare_data_links_frames_and_writes_splits_without_touching_the_base(t
     ex.prepare_data(tmp_path / "exp", base, log=lambda _s: None)  # again: nothing breaks
 
 
+def test_prepare_data_links_scenes_the_base_has_not_generated_yet(tmp_path):
+    """A base generated in part (the 150-image rows' scenes first, the rest later) links every
+    listed scene; the links to the missing ones resolve once they exist, and linking again
+    does not trip over them."""
+    from graspsel.data.folder import read_frame
+
+    ex = _runner()
+    base = write_tiny_dataset(tmp_path / "base", n_train=4, n_test=2)
+    later = tmp_path / "later"
+    later.mkdir()
+    for p in base.glob("*/0003.*"):
+        (later / p.parent.name).mkdir(exist_ok=True)
+        p.rename(later / p.parent.name / p.name)
+    root = ex.prepare_data(tmp_path / "exp", base, log=lambda _s: None)
+    assert not (root / "rgb" / "0003.png").exists()  # a link, to nothing yet
+    ex.prepare_data(tmp_path / "exp", base, log=lambda _s: None)
+    for p in later.glob("*/0003.*"):
+        p.rename(base / p.parent.name / p.name)
+    a, _ = read_frame(root, "0003")
+    b, _ = read_frame(base, "0003")
+    assert np.array_equal(a["label"], b["label"])
+
+
 def test_prepare_data_adds_generated_scenes_of_further_seeds_as_a_larger_split(tmp_path,
                                                                                 monkeypatch):
     from graspsel.data.folder import read_frame
