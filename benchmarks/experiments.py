@@ -87,6 +87,10 @@ RECIPES = {
     "rgb-150-adversarial": Recipe("train150", "adversarial",
                                   ("model.name=deeplabv3plus_rgb", "data.modality=none")),
     "stacking-150-adversarial": Recipe("train150", "adversarial", ("model.name=stacking",)),
+    # The same recipe from another training seed: how far two runs of one recipe lie apart,
+    # the yardstick for the differences between Table IV's rows (one run each).
+    "stacking-150-adversarial-seed1": Recipe("train150", "adversarial",
+                                             ("model.name=stacking", "train.seed=1")),
 }
 
 
@@ -140,6 +144,8 @@ ROWS = [
         paper=(76.98, 96.8, 73.0)),
     Row("IV-stacking", "IV", "RGB-D, stacking", "pipeline", "stacking-150-adversarial",
         paper=(81.21, 97.35, 79.0)),
+    Row("IV-stacking-seed1", "IV", "RGB-D, stacking, a second training seed", "pipeline",
+        "stacking-150-adversarial-seed1", paper=(81.21, 97.35, 79.0)),
     Row("IV-fcf", "IV", "RGB-D, FCF (BiFCNet)", "pipeline", "bifcnet-150-adversarial",
         paper=PAPER_MAIN, same_as="III-150-adversarial"),
     Row("V-select", "V", "shipped BiFCNet + selection rule (the target row)", "pipeline",
