@@ -133,6 +133,7 @@ class Row:
 
 
 PAPER_MAIN = (85.13, 97.95, 84.0)
+PAPER_STACKING = (81.21, 97.35, 79.0)
 ROWS = [
     Row("III-150-adversarial", "III", "150 images, adversarial augmentation", "pipeline",
         "bifcnet-150-adversarial", paper=PAPER_MAIN),
@@ -143,9 +144,9 @@ ROWS = [
     Row("IV-rgb", "IV", "RGB only (DeepLab V3+)", "pipeline", "rgb-150-adversarial",
         paper=(76.98, 96.8, 73.0)),
     Row("IV-stacking", "IV", "RGB-D, stacking", "pipeline", "stacking-150-adversarial",
-        paper=(81.21, 97.35, 79.0)),
+        paper=PAPER_STACKING),
     Row("IV-stacking-seed1", "IV", "RGB-D, stacking, a second training seed", "pipeline",
-        "stacking-150-adversarial-seed1", paper=(81.21, 97.35, 79.0)),
+        "stacking-150-adversarial-seed1", paper=PAPER_STACKING),
     Row("IV-fcf", "IV", "RGB-D, FCF (BiFCNet)", "pipeline", "bifcnet-150-adversarial",
         paper=PAPER_MAIN, same_as="III-150-adversarial"),
     Row("V-select", "V", "shipped BiFCNet + selection rule (the target row)", "pipeline",
