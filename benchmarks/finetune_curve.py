@@ -2,13 +2,15 @@
 model never saw it needs, measured through the whole user path, and against training from
 scratch with the same recipe and the same images seen.
 
-The domain is the `d435` sensor preset at 480x640 (docs/synth.md): the shipped model trained on
-`wide` scenes only (generator version 2: a camera 0.8 m away, f = 0.72-0.80 x 480 px, the
-Kinect v1 depth model; docs/model-card.md), so here the camera stands 0.6-1.4 m away and aims
-from 3 degrees below to 17 above the collar with f = 605-628 px (the garment 1.0-2.3 x as many
-pixels across), the depth is active stereo (other holes: stereo occlusion left of near edges,
-lost dark cloth, gloss; other noise), and the scenes are generator version 3's. Synth has no
-held-out garment, print or room range, so those stay as the shipped model saw them.
+The domain is the `zed2` sensor preset at 1280x720 (docs/synth.md): the shipped model trained
+on `wide` scenes and then on `mixed` ones (Kinect v1 structured light, D435 active stereo, Azure
+time of flight; docs/model-card.md), never on passive stereo, so here the depth is what a ZED 2
+gives: holes where the image has no texture (plain walls and floor, part of plain cloth), the
+near surface's depth bled over the far side of edges, a left band fx B / z wide, 120 mm
+baseline noise; f = 520-540 px at 1280x720, the camera 0.6-1.4 m away. Synth has no held-out
+garment, print or room range, so those stay as the shipped model saw them. The recipe fine-tunes
+in the shipped model's metric view (7 px/cm), so every row, N = 0 included, is scored there by
+`graspsel eval`; the trials run the Pipeline on the frames.
 
 Per frame the exact label image is written as LabelMe polygons (cv2.findContours, composed in
 the painter's order the reader uses: a later shape covers an earlier one, so a hole is a later
@@ -408,8 +410,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="which starts to train: shipped, scratch or both (default both)")
     ap.add_argument("--train-frames", type=int, default=150, help="labelled frames written")
     ap.add_argument("--test-frames", type=int, default=50, help="held-out frames scored")
-    ap.add_argument("--sensor", default="d435", help="synth sensor preset of the domain")
-    ap.add_argument("--size", type=int, nargs=2, default=(480, 640), metavar=("H", "W"))
+    ap.add_argument("--sensor", default="zed2",
+                    help="synth sensor preset of the domain (default zed2: passive stereo, "
+                    "which the shipped model never trained on)")
+    ap.add_argument("--size", type=int, nargs=2, default=(720, 1280), metavar=("H", "W"))
     ap.add_argument("--drape-steps", type=int, default=90, help="cloth steps per scene")
     ap.add_argument("--recipe", default=str(RECIPE), help="training recipe (YAML)")
     ap.add_argument("--minutes", type=float, default=15.0,

@@ -1,5 +1,5 @@
 """Tests of the sensor presets (`synth.sensors`) and their depth models (`synth.stereo`,
-`synth.tof`): intrinsics and hole statistics in their documented ranges, one seed seen by two
+`synth.tof`, `synth.passive`): intrinsics and hole statistics in their documented ranges, one seed seen by two
 presets is one garment, drape and room, the camera frames the collar, and the plumbing through
 `write_dataset` and `graspsel synth --sensor`."""
 
@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from graspsel.synth import sensors, stereo, tof
+from graspsel.synth import passive, sensors, stereo, tof
 from graspsel.synth.scene import camera_pose, drape, generate_scene, render_scene, sample_params
 
 REAL_MODES = [(s.name, m.size) for s in sensors.SENSORS.values() for m in s.modes]
@@ -21,6 +21,9 @@ HOLES = {
     "kinect1": {"cloth": (0.03, 0.35), "frame": (0.03, 0.30)},
     "d435": {"cloth": (0.01, 0.20), "frame": (0.02, 0.25)},
     "azure": {"cloth": (0.0, 0.12), "frame": (0.003, 0.10)},
+    # Passive stereo loses the plain walls and floor (no texture to match) and part of plain
+    # cloth: seeds 0-15 gave 1.2-39 % on the garment, 55-88 % over the frame.
+    "zed2": {"cloth": (0.0, 0.5), "frame": (0.4, 0.95)},
 }
 
 
@@ -62,7 +65,7 @@ def test_a_size_the_sensor_lacks_is_an_error_naming_its_modes():
         generate_scene(0, size=(480, 640), sensor="azure")
     with pytest.raises(ValueError, match=r"size: no sensor of 'mixed'"):
         sample_params(0, (100, 100), 0, "mixed")
-    with pytest.raises(ValueError, match=r"sensor must be one of wide, kinect1, d435, azure, "
+    with pytest.raises(ValueError, match=r"sensor must be one of wide, kinect1, d435, azure, zed2, "
                                          r"mixed"):
         generate_scene(0, sensor="kinect2")
     # The first mode is the default.
@@ -77,7 +80,7 @@ def test_mixed_is_the_preset_and_mode_it_draws():
         assert p.sensor in sensors.MIXED
         seen.add((p.sensor, p.size))
         assert p.to_dict() == sample_params(seed, p.size, 5, p.sensor).to_dict()
-    assert seen == {(n, tuple(s)) for n, s in REAL_MODES}
+    assert seen == {(n, tuple(s)) for n, s in REAL_MODES if n in sensors.MIXED}
     # With a size, only the presets that have that mode.
     drawn = {sample_params(seed, (480, 640), 0, "mixed").sensor for seed in range(30)}
     assert drawn == {"kinect1", "d435"}
@@ -185,6 +188,67 @@ def test_stereo_loses_the_wall_left_of_a_near_board_and_dark_cloth():
     width = f * p.baseline * (1 / 0.8 - 1 / 2.0)  # the wall strip the right imager cannot see
     assert hidden.max() == 149 and abs(len(hidden) - width) <= 1.5
     assert (mm[:, 250:] == 0).mean() > 0.9 and (mm[:, 160:240] == 0).mean() < 0.05
+
+
+def _passive_frame(depth: np.ndarray, lum: np.ndarray, p: passive.PassiveParams,
+                   f: float = 500.0, seed: int = 0):
+    h, w = depth.shape
+    return passive.simulate(depth, lum, (f, f, (w - 1) / 2, (h - 1) / 2), p,
+                            np.random.default_rng(seed))
+
+
+def _textured(h: int, w: int, seed: int = 1) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(0.1, 0.5, (h, w))
+
+
+def test_passive_noise_grows_with_z_squared_and_the_band_is_fb_over_z():
+    p = passive.PassiveParams(bleed=0.0)
+    h, w, f = 120, 400, 500.0
+    got = []
+    for z in (0.6, 1.2):
+        mm, causes = _passive_frame(np.full((h, w), z), _textured(h, w), p, f)
+        band = np.nonzero(causes["band"][0])[0]
+        assert band.min() == 0 and abs(len(band) - f * p.baseline / z) <= 1.0
+        d = mm[:, int(f * p.baseline / z) + 2:]
+        d = d[d > 0] / 1000.0
+        got.append(d.std())
+        assert 0.75 < d.std() / float(passive.rms_error(z, f, p)) < 1.25
+        assert abs(d.mean() - z) < 0.2 * float(passive.rms_error(z, f, p)) + 0.001
+    assert 3.0 < got[1] / got[0] < 5.0
+
+
+def test_passive_loses_flat_and_dark_image_regions_not_textured_ones():
+    """The holes follow the image: no texture or no light, no match."""
+    h, w = 60, 400
+    lum = _textured(h, w)
+    lum[:, 200:300] = 0.3  # a plain, lit surface
+    lum[:, 300:] = _textured(h, 100, 2) * 0.01  # textured but in the dark
+    p = passive.PassiveParams(bleed=0.0)
+    mm, causes = _passive_frame(np.full((h, w), 1.0), lum, p)
+    assert (mm[:, 80:190] > 0).mean() > 0.97
+    assert (mm[:, 210:290] == 0).mean() > 0.97 and causes["texture"][:, 210:290].mean() > 0.97
+    assert (mm[:, 310:] == 0).mean() > 0.9 and causes["dark"][:, 310:].mean() > 0.5
+
+
+def test_passive_bleeds_the_near_depth_over_the_far_side_of_an_edge_only():
+    h, w = 20, 300
+    depth = np.full((h, w), 2.0)
+    depth[:, :150] = 0.8  # a near board on the left: no occlusion to its right for this rig
+    p = passive.PassiveParams(bleed=1.0, window=4, subpixel=0.01)
+    mm, causes = _passive_frame(depth, _textured(h, w), p)
+    cols = np.nonzero(causes["bleed"].any(axis=0))[0]
+    assert cols.min() >= 150 and cols.max() <= 150 + p.window  # the far side, one window wide
+    assert np.all(np.abs(mm[:, 150:150 + p.window][mm[:, 150:150 + p.window] > 0] - 800) < 10)
+    assert not causes["bleed"][:, :150].any()
+
+
+def test_zed2_is_held_out_of_mixed_and_needs_the_image():
+    assert "zed2" in sensors.SENSORS and "zed2" not in sensors.MIXED
+    assert sensors.get("zed2").depth_model == "passive"
+    with pytest.raises(ValueError, match="^image"):
+        sensors.simulate_depth("passive", np.ones((4, 4)), _flat(4, 4), np.ones((4, 4)),
+                               (5.0, 5.0, 1.5, 1.5), passive.PassiveParams(),
+                               np.random.default_rng(0))
 
 
 def test_tof_errors_stay_within_the_specification():

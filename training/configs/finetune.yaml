@@ -28,9 +28,14 @@
 #   Warm-up 20 steps: the fresh optimiser's momentum starts at zero on new data.
 # - Nothing frozen: the recipe schema has no freezing, and the domain shift lies in the depth
 #   and the scale, which the encoders' first stages see; batch norm keeps training (batch 4).
-# - Augmentation: the shipped model's, with a wider scale range (0.7-1.4 against 0.8-1.25)
-#   because a user's camera stands nearer or farther than the synthetic one and a few frames
-#   show few distances; 256x256 crops centred on the outer edge 80 % of the time (stage 3's).
+# - View: the metric view at 7 px/cm (data.view), the scale the shipped model was trained at
+#   since session 15; a frame-mode fine-tune would move its collars to the camera's own scale
+#   and lose what the metric training bought. Chosen by reasoning, not by a measured A/B
+#   against frame mode. The dataset's meta/ holds the intrinsics `graspsel labelme --camera`
+#   wrote, which the view needs.
+# - Augmentation: metric-mixed.yaml's (the view fixes the scale, so only the garment's own
+#   +-10 % depth spread is drawn: 0.85-1.18); 256x256 crops of the view centred on the outer
+#   edge 80 % of the time.
 # - Loss: stage 2-3's CE with the synthetic class weights + Dice + Lovász.
 model:
   name: bifcnet
@@ -46,6 +51,7 @@ data:
   train_split: train
   val_split: test
   workers: 0
+  view: {kind: metric, px_per_cm: 7.0}
 train:
   epochs: 17
   batch_size: 4
@@ -61,7 +67,7 @@ train:
   progress: false
 augment:
   mode: standard
-  scale: [0.7, 1.4]
+  scale: [0.85, 1.18]
   crop: [256, 256]
   crop_focus_classes: [1]
   crop_focus_prob: 0.8

@@ -540,8 +540,13 @@ def render_scene(params: SceneParams, state: GarmentState) -> Scene:
     rgb_lin, depth_clean, label, normal, reflectance = render.render_state(
         params, state, T, intrinsics)
     noise_rng = np.random.default_rng(np.random.SeedSequence([params.seed, 0x6B696E65]))
+    # Passive stereo matches on the image itself (albedo times shading), the others on the
+    # surfaces' return; computed only where it is read.
+    image = (rgb_lin @ np.array([0.2126, 0.7152, 0.0722]) if params.depth_model == "passive"
+             else None)
     depth_mm, causes = sensors.simulate_depth(params.depth_model, depth_clean, normal,
-                                              reflectance, intrinsics, params.depth, noise_rng)
+                                              reflectance, intrinsics, params.depth, noise_rng,
+                                              image=image)
     rgb = render.to_uint8(rgb_lin, params.image_noise, noise_rng)
     return Scene(
         rgb=rgb,

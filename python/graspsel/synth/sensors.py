@@ -8,9 +8,11 @@ from typing import Any
 
 import numpy as np
 
-from graspsel.synth import kinect, stereo, tof
+from graspsel.synth import kinect, passive, stereo, tof
 
-# Presets `mixed` draws from: the real sensors (`wide` is the legacy camera, kept for old figures).
+# Presets `mixed` draws from: the real sensors the shipped model trained on (`wide` is the legacy
+# camera, kept for old figures; `zed2`, passive stereo, is held out of `mixed` on purpose: it is
+# benchmarks/finetune_curve.py's unseen domain, and a dataset of it is asked for by name).
 MIXED = ("kinect1", "d435", "azure")
 # How far above the clip (base z) the collar can reach, and the margin kept inside the image
 # (share of the half height) when the camera is aimed: the collar must be in view.
@@ -47,7 +49,8 @@ class Sensor:
         name: the name `generate_scene(sensor=)` and `graspsel synth --sensor` take.
         modes: its colour modes; empty for `wide`, which takes any size.
         depth_model: "kinect1" (structured light, `synth.kinect`), "stereo" (active stereo,
-            `synth.stereo`) or "tof" (time of flight, `synth.tof`).
+            `synth.stereo`), "tof" (time of flight, `synth.tof`) or "passive" (passive
+            stereo, `synth.passive`).
         distance: range of the camera's distance to the point it is aimed at, metres (None
             for `wide`, which keeps the camera of generator version 2).
         description: one line for help texts.
@@ -98,6 +101,11 @@ SENSORS: dict[str, Sensor] = {
         (Mode((720, 1280), fx=(605.0, 640.0), principal=(6.0, 6.0)),),
         "tof", (0.6, 1.4),
         "Azure Kinect DK, colour 1280x720 (W x H), NFOV unbinned time of flight"),
+    "zed2": Sensor(
+        "zed2",
+        (Mode((720, 1280), fx=(520.0, 540.0), principal=(8.0, 8.0)),),
+        "passive", (0.6, 1.4),
+        "Stereolabs ZED 2, left camera 1280x720 (W x H), passive stereo (not in mixed)"),
 }
 
 
@@ -174,12 +182,14 @@ def sample_depth_params(sensor: Sensor, size: tuple[int, int], rng: np.random.Ge
         return stereo.sample_stereo_params(rng)
     if sensor.depth_model == "tof":
         return tof.sample_tof_params(rng)
+    if sensor.depth_model == "passive":
+        return passive.sample_passive_params(rng)
     raise ValueError(f"depth_model: unknown {sensor.depth_model!r}")
 
 
 def simulate_depth(model: str, depth_clean: np.ndarray, normals: np.ndarray,
                    albedo: np.ndarray, intrinsics: tuple[float, float, float, float],
-                   params: Any, rng: np.random.Generator,
+                   params: Any, rng: np.random.Generator, image: np.ndarray | None = None,
                    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Run a depth model: uint16 millimetres (0 = no depth) and the masks of why depth is lost.
 
@@ -191,6 +201,8 @@ def simulate_depth(model: str, depth_clean: np.ndarray, normals: np.ndarray,
         intrinsics: fx, fy, cx, cy.
         params: the model's parameters.
         rng: the noise stream.
+        image: (H, W) linear luminance of the rendered image; the passive model matches on
+            it (required there, ignored by the active models).
     """
     if model == "kinect1":
         return kinect.simulate(depth_clean, normals, intrinsics, params, rng)
@@ -198,6 +210,10 @@ def simulate_depth(model: str, depth_clean: np.ndarray, normals: np.ndarray,
         return stereo.simulate(depth_clean, normals, albedo, intrinsics, params, rng)
     if model == "tof":
         return tof.simulate(depth_clean, normals, albedo, intrinsics, params, rng)
+    if model == "passive":
+        if image is None:
+            raise ValueError("image: the passive-stereo model needs the rendered luminance")
+        return passive.simulate(depth_clean, image, intrinsics, params, rng)
     raise ValueError(f"model: unknown depth model {model!r}")
 
 
