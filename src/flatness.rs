@@ -223,6 +223,60 @@ pub fn for_each_flatness(
     });
 }
 
+/// [`for_each_flatness`] on given unit directions (aligned with `collar.outer`) instead of the
+/// nearest-pixel offsets: the same (2r+1)² square, candidates and fixed-point sums, for
+/// [`crate::direction::Direction::Normal`]. A pixel's direction (0, 0) (a stray without an
+/// offset) counts in M but adds nothing to the other sums, as no candidate's window holds it.
+pub fn for_each_flatness_of(
+    collar: &Collar,
+    dirs: &[(f64, f64)],
+    radius: usize,
+    min_neighbours: usize,
+    measure: Flatness,
+    work: &mut Work,
+    mut emit: impl FnMut(usize, f64),
+) {
+    let (mut lo, mut hi) = ((u32::MAX, u32::MAX), (0u32, 0u32));
+    for &(r, c) in collar.outer.iter() {
+        lo = (lo.0.min(r), lo.1.min(c));
+        hi = (hi.0.max(r), hi.1.max(c));
+    }
+    let extent = |a: u32, b: u32| b.saturating_sub(a) as usize + 1;
+    let shift = fixed_point_shift(radius, extent(lo.0, hi.0), extent(lo.1, hi.1));
+    let scale = (2.0f64).powi(shift);
+    let fixed = |x: f64| (x * scale) as i64;
+    let values: Pooled<Sums> = dirs
+        .iter()
+        .map(|&(c, s)| {
+            let a = c * s;
+            [1, fixed(c), fixed(s), fixed(a), fixed(a * a)]
+        })
+        .collect();
+    window_sums(
+        collar,
+        |k| values[k],
+        radius,
+        work,
+        |k, &[m, sc, ss, sa, sa2]| {
+            if ((m - 1) as u64) < min_neighbours as u64 {
+                return;
+            }
+            let inv = 1.0 / (scale * m as f64);
+            let mean = |t: i64| t as f64 * inv;
+            emit(
+                k,
+                crate::direction::flatness_of_means(
+                    measure,
+                    mean(sc),
+                    mean(ss),
+                    mean(sa),
+                    mean(sa2),
+                ),
+            );
+        },
+    );
+}
+
 /// F of every outer pixel of the collar, in the order of `collar.outer`: `None` for pixels
 /// that are not candidates, and for all when `offsets` is `None` (see [`for_each_flatness`]).
 pub fn flatness_grid(

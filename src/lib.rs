@@ -9,6 +9,7 @@
 pub mod camera;
 pub mod cloth;
 pub mod depth;
+pub mod direction;
 pub mod error;
 pub mod flatness;
 pub mod grid;

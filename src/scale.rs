@@ -24,6 +24,8 @@ pub struct MetricSizes {
     pub min_separation_cm: Option<f64>,
     /// Least distance of a candidate from the collar's outside.
     pub margin_cm: Option<f64>,
+    /// σ of the smoothed normal of `direction="normal"` (crate::direction).
+    pub normal_sigma_cm: Option<f64>,
 }
 
 impl MetricSizes {
@@ -53,11 +55,29 @@ impl MetricSizes {
             radius_cm,
             min_separation_cm,
             margin_cm,
+            normal_sigma_cm: None,
         })
     }
 
+    /// With the normal's σ in centimetres: finite, above 0, at most [`MAX_CM`].
+    pub fn with_normal_sigma_cm(mut self, sigma_cm: Option<f64>) -> Result<Self> {
+        if let Some(v) = sigma_cm {
+            if !(v.is_finite() && v > 0.0 && v <= MAX_CM) {
+                return Err(Error::invalid(
+                    "normal_sigma_cm",
+                    format!("must be a finite number of centimetres above 0 to {MAX_CM}, got {v}"),
+                ));
+            }
+        }
+        self.normal_sigma_cm = sigma_cm;
+        Ok(self)
+    }
+
     pub fn any(&self) -> bool {
-        self.radius_cm.is_some() || self.min_separation_cm.is_some() || self.margin_cm.is_some()
+        self.radius_cm.is_some()
+            || self.min_separation_cm.is_some()
+            || self.margin_cm.is_some()
+            || self.normal_sigma_cm.is_some()
     }
 }
 

@@ -1,7 +1,8 @@
 //! Grasp-point selection (SPEC §2): one flattest outer-edge pixel per image side, with depth.
 //!
-//! One room, just over 500 lines: the candidate ranking, the margin and the centimetre sizes
-//! all feed one ordering of candidates, which the rest of the file defines.
+//! One room, about 700 lines: the candidate ranking, the margin, the centimetre sizes and the
+//! choice of F's direction field and window all feed one ordering of candidates, which the
+//! rest of the file defines.
 
 use ndarray::{Array2, ArrayView2};
 
@@ -9,11 +10,15 @@ use crate::camera::Camera;
 use crate::depth::{
     check_plausible_depth, has_neighbour_depth, nearest_valid_depth, neighbour_depth, DepthSample,
 };
+use crate::direction::{
+    check_normal_sigma, for_each_gaussian_flatness, normal_directions, offset_directions,
+    Direction, FieldOptions, Window, MAX_NORMAL_SIGMA, MIN_NORMAL_SIGMA,
+};
 use crate::error::{Error, Result};
-use crate::flatness::{for_each_flatness, Flatness};
+use crate::flatness::{for_each_flatness, for_each_flatness_of, Flatness};
 use crate::margin::{check_margin, Disc};
 use crate::mask::{Collar, MAX_SIDE};
-use crate::nearest::candidate_offsets;
+use crate::nearest::{candidate_offsets, outward_offsets, Offset};
 use crate::pose::{grasp_pose, GraspPose, RigidTransform};
 use crate::scale::{collar_depth, px_per_cm, whole_px, MetricSizes};
 use crate::work::Work;
@@ -69,6 +74,9 @@ pub struct SelectParams {
     /// camera); `min_neighbours_given` keeps an explicit `min_neighbours` in that case.
     pub metric: MetricSizes,
     pub min_neighbours_given: bool,
+    /// The direction field and window of F; the default is the paper's (see
+    /// [`crate::direction`]).
+    pub field: FieldOptions,
 }
 
 impl SelectParams {
@@ -90,7 +98,15 @@ impl SelectParams {
             margin: 0.0,
             metric: MetricSizes::default(),
             min_neighbours_given: min_neighbours.is_some(),
+            field: FieldOptions::default(),
         })
+    }
+
+    /// F on another direction field or window (see [`crate::direction`]).
+    pub fn with_field(mut self, field: FieldOptions) -> Result<Self> {
+        check_normal_sigma(field.normal_sigma, "normal_sigma")?;
+        self.field = field;
+        Ok(self)
     }
 
     /// Candidates at least `pixels` from the collar's outside first (see [`crate::margin`]).
@@ -122,6 +138,10 @@ impl SelectParams {
         }
         if let Some(cm) = m.margin_cm {
             p = p.with_margin((cm * ppc).min(crate::margin::MAX_MARGIN))?;
+        }
+        if let Some(cm) = m.normal_sigma_cm {
+            // Clamped rather than refused: a frame's scale is not the caller's mistake.
+            p.field.normal_sigma = (cm * ppc).clamp(MIN_NORMAL_SIGMA, MAX_NORMAL_SIGMA);
         }
         p.metric = MetricSizes::default();
         Ok(p)
@@ -250,19 +270,50 @@ pub fn flatness_map_with_margin<M: Copy + PartialEq>(
     measure: Flatness,
     margin: f64,
 ) -> Result<Array2<f64>> {
+    flatness_map_with(
+        mask,
+        outer,
+        inner,
+        radius,
+        min_neighbours,
+        measure,
+        margin,
+        FieldOptions::default(),
+    )
+}
+
+/// [`flatness_map_with_margin`] on another direction field or window (see
+/// [`crate::direction`]).
+#[allow(clippy::too_many_arguments)]
+pub fn flatness_map_with<M: Copy + PartialEq>(
+    mask: ArrayView2<'_, M>,
+    outer: M,
+    inner: M,
+    radius: usize,
+    min_neighbours: Option<usize>,
+    measure: Flatness,
+    margin: f64,
+    field: FieldOptions,
+) -> Result<Array2<f64>> {
     check_margin(margin, "margin")?;
+    check_normal_sigma(field.normal_sigma, "normal_sigma")?;
     let disc = Disc::new(margin);
     let mut out = Array2::from_elem(mask.dim(), f64::NAN);
     let min_n = min_neighbours.unwrap_or(2 * radius);
     let collar = Collar::from_labels(mask, outer, inner)?;
     let mut work = Work::default();
-    let offsets = candidate_offsets(&collar, radius, min_n, &mut work);
-    for_each_flatness(
+    let offsets = field_offsets(&collar, radius, min_n, &field, &mut work);
+    let dirs = offsets
+        .as_deref()
+        .and_then(|o| field_directions(&mask, inner, &collar, o, &field, &mut work));
+    each_flatness(
         &collar,
         offsets.as_deref().map(|o| o.as_slice()),
+        dirs.as_deref(),
         radius,
         min_n,
         measure,
+        field.window,
         &mut work,
         |k, f| {
             let (v, u) = collar.outer_rc(k);
@@ -272,6 +323,72 @@ pub fn flatness_map_with_margin<M: Copy + PartialEq>(
         },
     );
     Ok(out)
+}
+
+/// The offsets F needs: of every outer pixel within r of a candidate for the square window,
+/// of every outer pixel for the Gaussian one, whose window reaches 1.5 r (past the strays
+/// `candidate_offsets` leaves out).
+fn field_offsets(
+    collar: &Collar,
+    radius: usize,
+    min_neighbours: usize,
+    field: &FieldOptions,
+    work: &mut Work,
+) -> Option<crate::pool::Pooled<Offset>> {
+    match field.window {
+        Window::Square => candidate_offsets(collar, radius, min_neighbours, work),
+        Window::Gaussian => outward_offsets(collar, work),
+    }
+}
+
+/// The directions F reads when they are not the paper's offsets with the square window (that
+/// path keeps its exact fixed-point table): `None` for the paper's rule.
+fn field_directions<M: Copy + PartialEq>(
+    mask: &ArrayView2<'_, M>,
+    inner: M,
+    collar: &Collar,
+    offsets: &[Offset],
+    field: &FieldOptions,
+    work: &mut Work,
+) -> Option<Vec<(f64, f64)>> {
+    match (field.direction, field.window) {
+        (Direction::Paper, Window::Square) => None,
+        (Direction::Paper, Window::Gaussian) => Some(offset_directions(offsets)),
+        (Direction::Normal, _) => Some(normal_directions(
+            mask,
+            inner,
+            collar,
+            offsets,
+            field.normal_sigma,
+            work,
+        )),
+    }
+}
+
+/// F of every candidate, by the path the field options pick (see [`crate::direction`]).
+#[allow(clippy::too_many_arguments)]
+fn each_flatness(
+    collar: &Collar,
+    offsets: Option<&[Offset]>,
+    dirs: Option<&[(f64, f64)]>,
+    radius: usize,
+    min_neighbours: usize,
+    measure: Flatness,
+    window: Window,
+    work: &mut Work,
+    emit: impl FnMut(usize, f64),
+) {
+    match (window, dirs) {
+        (Window::Gaussian, Some(d)) => {
+            for_each_gaussian_flatness(collar, d, radius, min_neighbours, measure, work, emit)
+        }
+        (Window::Square, Some(d)) => {
+            for_each_flatness_of(collar, d, radius, min_neighbours, measure, work, emit)
+        }
+        (_, None) => {
+            for_each_flatness(collar, offsets, radius, min_neighbours, measure, work, emit)
+        }
+    }
 }
 
 /// Chooses at most one grasp per image side (left first) per SPEC §2, and with a camera their
@@ -297,7 +414,8 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
         let Some((cam, _)) = camera else {
             return Err(Error::invalid(
                 "camera",
-                "sizes in centimetres (radius_cm, min_separation_cm, margin_cm) need the \
+                "sizes in centimetres (radius_cm, min_separation_cm, margin_cm, \
+                 normal_sigma_cm) need the \
                  camera's focal length; pass camera=graspsel.Camera(...)",
             ));
         };
@@ -316,8 +434,17 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
     let offsets = if metric && scale.is_none() {
         None
     } else {
-        candidate_offsets(&collar, params.radius, params.min_neighbours, &mut work)
+        field_offsets(
+            &collar,
+            params.radius,
+            params.min_neighbours,
+            &params.field,
+            &mut work,
+        )
     };
+    let dirs = offsets
+        .as_deref()
+        .and_then(|o| field_directions(&mask, inner, &collar, o, &params.field, &mut work));
     let (mut left, mut right) = (SideStats::default(), SideStats::default());
     // Per side, the candidates with depth as (quantised F, outer index, F). F arrives in the
     // order of `collar.outer`, row-major, so ordering by (key, index) is ordering by
@@ -325,12 +452,14 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
     let keep_all = params.top_k > 1 || params.min_separation > 0;
     let mut ranked: [Vec<(i64, usize, f64)>; 2] = [Vec::new(), Vec::new()];
     if let (Some((centre_u, _)), Some(offsets)) = (collar.centre, offsets.as_deref()) {
-        for_each_flatness(
+        each_flatness(
             &collar,
             Some(offsets),
+            dirs.as_deref(),
             params.radius,
             params.min_neighbours,
             params.flatness,
+            params.field.window,
             &mut work,
             |k, fv| {
                 let (v, u) = collar.outer_rc(k);
@@ -440,7 +569,7 @@ pub fn select<M: Copy + PartialEq, D: DepthSample>(
         let (v, u) = collar.outer_rc(k);
         let z = neighbour_depth(&depth, v, u, params.depth_scale)
             .expect("a candidate has a valid 4-neighbour depth");
-        let (k_cos, k_sin) = offsets[k].unit();
+        let (k_cos, k_sin) = dirs.as_ref().map_or_else(|| offsets[k].unit(), |d| d[k]);
         let pose = camera.map(|(cam, t)| grasp_pose(cam, t, u as f64, v as f64, z, k_cos, k_sin));
         PixelGrasp {
             side,

@@ -176,6 +176,8 @@ class Selection:
     __hash__: ClassVar[None]  # type: ignore[assignment]
 
 _Flatness = Literal["paper", "circular"]
+_Direction = Literal["paper", "normal"]
+_Window = Literal["square", "gaussian"]
 
 def select(
     mask: npt.NDArray[np.integer[Any]],
@@ -195,6 +197,10 @@ def select(
     radius_cm: float | None = None,
     min_separation_cm: float | None = None,
     margin_cm: float | None = None,
+    direction: _Direction = "paper",
+    window: _Window = "square",
+    normal_sigma: float | None = None,
+    normal_sigma_cm: float | None = None,
 ) -> list[Grasp]:
     """Chooses at most one grasp per side of the collar, left first (SPEC §2-3).
 
@@ -232,6 +238,21 @@ def select(
         min_separation_cm: ``min_separation`` in centimetres, the same way.
         margin_cm: ``margin`` in centimetres, the same way. A size given both in pixels and
             in centimetres is an ``InputError``.
+        direction: the direction each outer pixel gives F and its grasp: "paper" (default,
+            the offset to the nearest inner pixel) or "normal" (the inner edge's outward
+            normal smoothed by a Gaussian of ``normal_sigma``, at the pixel's foot on the
+            edge, refined sub-pixel; not quantised by the pixel grid).
+        window: "square" (default, the paper's (2r+1)x(2r+1) window) or "gaussian" (weights
+            of sigma r/2 out to 1.5r, means over the kernel's whole weight, so pixels off the
+            band count as zero vectors and F also grows where the band covers less of the
+            window). The candidates are those of the square either way.
+        normal_sigma: sigma of the normal's smoothing in pixels, 0.2 to 256; default 1.5.
+        normal_sigma_cm: ``normal_sigma`` in centimetres, the same way as ``radius_cm``.
+            With ``direction="normal", window="gaussian", flatness="circular",
+            radius_cm=4, normal_sigma_cm=0.2, margin_cm=0.6`` the same collar at 480x640 and
+            1280x720 gives grasps within 1 cm on the cloth in 92-95 % of sides instead of
+            52-65 % (exact labels); the window does most of that (docs/select.md,
+            "Direction field"). Not ``Pipeline``'s default: its trial success was not better.
 
     Raises:
         InputError: a wrong shape or value; the message and ``arg`` name the argument.
@@ -256,6 +277,10 @@ def select_report(
     radius_cm: float | None = None,
     min_separation_cm: float | None = None,
     margin_cm: float | None = None,
+    direction: _Direction = "paper",
+    window: _Window = "square",
+    normal_sigma: float | None = None,
+    normal_sigma_cm: float | None = None,
 ) -> Selection:
     """``select``, returning the grasps with the ranked candidates per side, the collar's centre
     and per-side candidate counts."""
@@ -269,6 +294,9 @@ def flatness_map(
     min_neighbours: int | None = None,
     flatness: _Flatness = "paper",
     margin: float = 0,
+    direction: _Direction = "paper",
+    window: _Window = "square",
+    normal_sigma: float | None = None,
 ) -> npt.NDArray[np.float64]:
     """F at every candidate outer pixel, NaN elsewhere: float64 (H, W), for plots and debugging."""
 

@@ -18,6 +18,7 @@ use super::camera::PyCamera;
 use super::{input_error, invalid};
 use crate::camera::Camera;
 use crate::depth::DepthSample;
+use crate::direction::{Direction, FieldOptions, Window, DEFAULT_NORMAL_SIGMA};
 use crate::flatness::Flatness;
 use crate::margin::check_margin;
 use crate::pose::RigidTransform;
@@ -40,6 +41,10 @@ pub const SELECT: &[&str] = &[
     "radius_cm",
     "min_separation_cm",
     "margin_cm",
+    "direction",
+    "window",
+    "normal_sigma",
+    "normal_sigma_cm",
 ];
 /// The keywords of `flatness_map`.
 pub const FLATNESS_MAP: &[&str] = &[
@@ -49,6 +54,9 @@ pub const FLATNESS_MAP: &[&str] = &[
     "min_neighbours",
     "flatness",
     "margin",
+    "direction",
+    "window",
+    "normal_sigma",
 ];
 /// The keywords of `grasp_at`.
 pub const GRASP_AT: &[&str] = &[
@@ -78,8 +86,11 @@ pub struct Args {
     pub min_separation: usize,
     /// Least distance of a candidate from the collar's outside, pixels; 0 for none.
     pub margin: f64,
-    /// Sizes in centimetres that replace `radius`, `min_separation`, `margin` per frame.
+    /// Sizes in centimetres that replace `radius`, `min_separation`, `margin` (and the
+    /// normal's σ) per frame.
     pub metric: MetricSizes,
+    /// The direction field and window of F.
+    pub field: FieldOptions,
 }
 
 pub fn type_name(obj: &Bound<'_, PyAny>) -> String {
@@ -188,8 +199,24 @@ impl Args {
             check_margin(m, "margin").map_err(input_error)?;
         }
         let cm = |name: &str| get(name)?.map(|o| float_arg(&o, name)).transpose();
+        let normal_sigma_cm = cm("normal_sigma_cm")?;
         let metric = MetricSizes::new(cm("radius_cm")?, cm("min_separation_cm")?, cm("margin_cm")?)
+            .and_then(|m| m.with_normal_sigma_cm(normal_sigma_cm))
             .map_err(input_error)?;
+        let name = |key: &str| get(key)?.map(|o| str_arg(&o, key)).transpose();
+        let direction = Direction::parse(name("direction")?.as_deref().unwrap_or("paper"))
+            .map_err(input_error)?;
+        let window =
+            Window::parse(name("window")?.as_deref().unwrap_or("square")).map_err(input_error)?;
+        let normal_sigma = get("normal_sigma")?
+            .map(|o| float_arg(&o, "normal_sigma"))
+            .transpose()?;
+        let field = FieldOptions::new(
+            direction,
+            window,
+            normal_sigma.unwrap_or(DEFAULT_NORMAL_SIGMA),
+        )
+        .map_err(input_error)?;
         // A size given both ways is ambiguous: say which to drop.
         for (px, given_px, cm_name, given_cm) in [
             (
@@ -209,6 +236,12 @@ impl Args {
                 margin.is_some(),
                 "margin_cm",
                 metric.margin_cm.is_some(),
+            ),
+            (
+                "normal_sigma",
+                normal_sigma.is_some(),
+                "normal_sigma_cm",
+                metric.normal_sigma_cm.is_some(),
             ),
         ] {
             if given_px && given_cm {
@@ -259,6 +292,7 @@ impl Args {
             min_separation,
             margin: margin.unwrap_or(0.0),
             metric,
+            field,
         })
     }
 

@@ -72,6 +72,7 @@ fn select_typed<D: DepthSample + Element, M: MaskElement>(
         .and_then(|p| p.with_top_k(args.top_k))
         .and_then(|p| p.with_min_separation(args.min_separation))
         .and_then(|p| p.with_margin(args.margin))
+        .and_then(|p| p.with_field(args.field))
         .map(|p| p.with_metric(args.metric))
         .map_err(input_error)?;
     let (m, d) = (mask.as_array(), depth.as_array());
@@ -111,7 +112,9 @@ fn run_select(
        text_signature = "(mask, depth, *, camera=None, T_base_camera=None, depth_scale=None, \
                          outer_label=1, inner_label=2, radius=3, min_neighbours=None, \
                          flatness='paper', top_k=1, min_separation=0, margin=0, \
-                         radius_cm=None, min_separation_cm=None, margin_cm=None)")]
+                         radius_cm=None, min_separation_cm=None, margin_cm=None, \
+                         direction='paper', window='square', normal_sigma=None, \
+                         normal_sigma_cm=None)")]
 pub fn select(
     mask: &Bound<'_, PyAny>,
     depth: &Bound<'_, PyAny>,
@@ -133,7 +136,9 @@ pub fn select(
        text_signature = "(mask, depth, *, camera=None, T_base_camera=None, depth_scale=None, \
                          outer_label=1, inner_label=2, radius=3, min_neighbours=None, \
                          flatness='paper', top_k=1, min_separation=0, margin=0, \
-                         radius_cm=None, min_separation_cm=None, margin_cm=None)")]
+                         radius_cm=None, min_separation_cm=None, margin_cm=None, \
+                         direction='paper', window='square', normal_sigma=None, \
+                         normal_sigma_cm=None)")]
 pub fn select_report(
     mask: &Bound<'_, PyAny>,
     depth: &Bound<'_, PyAny>,
@@ -153,11 +158,11 @@ fn flatness_typed<'py, M: MaskElement>(
     let inner: M = args.label(false, checked)?;
     let m = mask.as_array();
     let (radius, min_n, measure) = (args.radius, args.min_neighbours, args.flatness);
-    let margin = args.margin;
+    let (margin, field) = (args.margin, args.field);
     let out = mask
         .py()
         .detach(move || {
-            core::flatness_map_with_margin(m, outer, inner, radius, min_n, measure, margin)
+            core::flatness_map_with(m, outer, inner, radius, min_n, measure, margin, field)
         })
         .map_err(input_error)?;
     Ok(PyArray2::from_owned_array(mask.py(), out))
@@ -167,7 +172,8 @@ fn flatness_typed<'py, M: MaskElement>(
 #[pyfunction]
 #[pyo3(signature = (mask, **kwargs),
        text_signature = "(mask, *, outer_label=1, inner_label=2, radius=3, min_neighbours=None, \
-                         flatness='paper', margin=0)")]
+                         flatness='paper', margin=0, direction='paper', window='square', \
+                         normal_sigma=None)")]
 pub fn flatness_map<'py>(
     mask: &Bound<'py, PyAny>,
     kwargs: Option<&Bound<'py, PyDict>>,
