@@ -15,7 +15,10 @@ cloth between the grasps of the pixel rule and of the sizes in centimetres (docs
 and depth pushed into the view by nearest neighbour at each ``--view-scales`` px/cm, the rule
 (or ``margin_cm=0.6``) run there with the view's own camera, the chosen pixels mapped back to
 the frame and deprojected with the frame's depth; and a control, the 1280x720 frame's view
-against the same view shifted by half a view pixel.
+against the same view shifted by half a view pixel. Both modes also run the direction field
+and Gaussian window of docs/select.md, "Direction field" (``FIELD``, and in ``--metric`` its
+parts alone); ``--first-scene N`` starts at the N-th scene (held-out checks of a choice made
+on the first ones).
 """
 
 from __future__ import annotations
@@ -40,11 +43,17 @@ FIRST_SEED = 90_000
 # The variants on the model's masks. "margin" is the fix (docs/select.md, "Selection on
 # predicted masks"); the pixel value is the one chosen on these scenes, the centimetre value
 # the same length at their median 4.8 px/cm.
+# The direction field, Gaussian window and circular F (docs/select.md, "Direction field"),
+# with the margin; "window" is the same with the paper's directions.
+FIELD = {"direction": "normal", "window": "gaussian", "flatness": "circular", "radius_cm": 4.0,
+         "normal_sigma_cm": 0.2, "margin_cm": 0.6}
 VARIANTS = {
     "rule": {},
     "margin_px": {"margin": 3},
     "margin_cm": {"margin_cm": 0.6},
     "metric": {"radius_cm": 0.6, "margin_cm": 0.6},
+    "field": FIELD,
+    "window": FIELD | {"direction": "paper"},
 }
 
 
@@ -111,7 +120,7 @@ def run_predictions(args) -> dict:
     dist_of = {m: [] for m in methods}
     success = {m: [] for m in methods}
     scenes = []
-    for i in range(args.scenes):
+    for i in range(args.first_scene, args.first_scene + args.scenes):
         seed = FIRST_SEED + i
         s = generate_scene(seed, size=(480, 640))
         pred = predicted(s, seed, args.cache, factory)
@@ -135,7 +144,7 @@ def run_predictions(args) -> dict:
                 row[m]["success"] = ok
         scenes.append(row)
         print(f"seed {seed} done", file=sys.stderr, flush=True)
-    out = {"scenes": args.scenes, "first_seed": FIRST_SEED, "size": [480, 640],
+    out = {"scenes": args.scenes, "first_seed": FIRST_SEED + args.first_scene, "size": [480, 640],
            "variants": VARIANTS, "places": {m: _summary(dist_of[m], 2 * args.scenes)
                                             for m in methods}}
     if args.trials:
@@ -194,7 +203,12 @@ def run_metric(args) -> dict:
 
     seg = graspsel.Segmenter.default(threads=1) if args.predict else None
     options = {"pixels": {}, "metric": {"radius_cm": 0.6},
-               "metric_margin": {"radius_cm": 0.6, "margin_cm": 0.6}}
+               "metric_margin": {"radius_cm": 0.6, "margin_cm": 0.6},
+               # The direction field's parts alone, then together (FIELD).
+               "normal_only": {"direction": "normal", "normal_sigma_cm": 0.2, "margin_cm": 0.6},
+               "window": VARIANTS["window"],
+               "field_paper_F": FIELD | {"flatness": "paper"},
+               "field": FIELD}
     # On the view: the paper's rule, and the margin Pipeline uses on frames.
     view_options = {"rule": {}, "margin": {"margin_cm": 0.6}}
     if args.on_view:
@@ -206,7 +220,7 @@ def run_metric(args) -> dict:
     if args.on_view:
         gaps.update({f"shift{args.view_scales[0]:g}_{k}": [] for k in view_options})
     rows = []
-    for i in range(args.scenes):
+    for i in range(args.first_scene, args.first_scene + args.scenes):
         seed = FIRST_SEED + 500 + i
         small = generate_scene(seed, sensor="d435", size=(480, 640))
         large = generate_scene(seed, sensor="d435", size=(720, 1280), state=small.state)
@@ -258,7 +272,8 @@ def run_metric(args) -> dict:
                 "median_mm": float(np.median(fin) * 1000) if len(fin) else None,
                 "within_5mm": float((d <= 0.005).mean()), "within_10mm": float((d <= 0.01).mean())}
 
-    return {"scenes": args.scenes, "first_seed": FIRST_SEED + 500, "sensor": "d435",
+    return {"scenes": args.scenes, "first_seed": FIRST_SEED + 500 + args.first_scene,
+            "sensor": "d435",
             "sizes": [[480, 640], [720, 1280]], "options": options,
             "view_scales": args.view_scales if args.on_view else [],
             "view_options": view_options if args.on_view else {},
@@ -268,6 +283,8 @@ def run_metric(args) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=30)
+    ap.add_argument("--first-scene", type=int, default=0,
+                    help="start at this scene (seed 90000 + N, with --metric 90500 + N)")
     ap.add_argument("--cache", type=Path, default=None, help="folder of cached predicted masks")
     ap.add_argument("--trials", action="store_true", help="also run the simulated trial")
     ap.add_argument("--metric", action="store_true",
