@@ -89,7 +89,8 @@ def test_eval_json_matches_segmenter(data, trained, tmp_path, capsys):
     assert cli(["eval", "--checkpoint", str(run / "best.pt"), "--data", str(data), "--json",
                 "--out", str(tmp_path / "eval")]) == 0
     scores = json.loads(capsys.readouterr().out)
-    assert set(scores) == {"miou", "pixel_accuracy", "iou"}
+    # A frame-mode checkpoint: "at" is always frame (test_eval_at.py scores metric views).
+    assert set(scores) == {"miou", "pixel_accuracy", "iou", "at"} and scores["at"] == "frame"
     assert list(scores["iou"]) == ["background", "outer_edge", "inner_edge", "cloth"]
     # The same numbers from the inference path a user takes: Segmenter on the raw PNGs.
     cm = segmenter_confusion(run / "best.pt", data)

@@ -34,6 +34,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="average the class probabilities over the frame resized by each factor "
                    "(test-time multi-scale averaging, as Segmenter(scales=...); default 1.0; a "
                    "pass at scale s costs about s^2 of one at full size)")
+    p.add_argument("--at", choices=["frame", "view"], default="frame",
+                   help="for a checkpoint trained on metric views (data.view): score at the "
+                   "frame's own pixels, each frame through Segmenter.predict with its camera "
+                   "(frame, the default: what a user gets), or on the metric views themselves "
+                   "(view: what training validates on); a frame-mode checkpoint has frame only")
     p.add_argument("--out", help="folder for confusion.png and metrics.json")
     p.add_argument("--device", help="torch device (default: CUDA if available)")
     p.set_defaults(func=run)
@@ -44,15 +49,24 @@ def run(args: argparse.Namespace) -> int:
     from graspsel.runs import claim, dataset_maker
     from graspsel.train.loop import evaluate_checkpoint
 
-    options = {"checkpoint": str(args.checkpoint), "data": str(args.data), "split": args.split}
+    options = {"checkpoint": str(args.checkpoint), "data": str(args.data), "split": args.split,
+               "at": args.at}
     if args.out:
         # Before the (long) evaluation: a dataset or a run folder is not eval's to write in.
         claim(args.out, "eval", options, legacy=dataset_maker, write=False,
               entries=("last.pt", "best.pt", "config.yaml", "rgb", "meta", "label"))
     scores, cm, names, frames = evaluate_checkpoint(
         args.checkpoint, args.data, args.split, data_format=args.format, device=args.device,
-        grasps=args.grasps, flip=args.flip, scales=args.scales)
+        grasps=args.grasps, flip=args.flip, scales=args.scales, at=args.at)
+    # Which pixels the numbers count (frame or metric view), in every output.
+    scores["at"] = args.at
     tally = scores.get("grasps")
+    missed = scores.get("no_garment")
+    if missed and missed["frames"]:
+        shown = ", ".join(missed["names"][:5]) + (", ..." if missed["frames"] > 5 else "")
+        print(f"graspsel eval: {missed['frames']} of {frames} frames show no garment in their "
+              f"depth (the metric view found none: {shown}); they are scored as all "
+              "background", file=sys.stderr)
     if args.out:
         out = Path(args.out)
         # The marker first: from then on a symlink planted in the folder is replaced, not
@@ -72,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
         def pct(v: float | None) -> str:
             return "  n/a" if v is None else f"{100 * v:6.2f}"
 
-        print(f"{args.checkpoint} on {args.data} ({args.split}, {frames} frames)")
+        print(f"{args.checkpoint} on {args.data} ({args.split}, {frames} frames, at "
+              f"{args.at})")
         for name, v in scores["iou"].items():
             print(f"  IoU {name:<14} {pct(v)} %")
         print(f"  mIoU {'':<13} {pct(scores['miou'])} %")

@@ -32,6 +32,7 @@ __all__ = [
     "MARGIN_CM",
     "MAX_VIEW_PIXELS",
     "MIN_LAYER_AREA_M2",
+    "NoGarmentError",
     "ViewWindow",
     "camera_tuple",
     "check_view_spec",
@@ -54,6 +55,15 @@ _JUMP_M, _JUMP_REL = 0.02, 0.03
 MAX_VIEW_PIXELS = 4_000_000
 # The layer search runs on a frame subsampled to at most this many columns (speed).
 _SEARCH_WIDTH = 320
+
+
+class NoGarmentError(ValueError):
+    """The garment rule found no garment in a frame's depth (too little depth, no surface large
+    enough, or a near surface too large to be one); the message starts with ``depth:``.
+
+    Its own class so that a caller scoring many frames (``graspsel eval --at frame``) can tell
+    a frame the metric view cannot segment from an argument that is wrong.
+    """
 
 
 @dataclass(frozen=True)
@@ -122,7 +132,8 @@ def find_garment(depth: np.ndarray, fx: float, fy: float
         right exclusive).
 
     Raises:
-        ValueError: no usable depth, or no layer large enough to be a garment (names depth).
+        NoGarmentError: no usable depth, or no layer large enough to be a garment (a
+            ValueError naming depth).
     """
     import cv2
 
@@ -135,8 +146,8 @@ def find_garment(depth: np.ndarray, fx: float, fy: float
     d[~np.isfinite(d)] = 0.0
     valid = d > 0
     if valid.sum() < max(50, 0.01 * valid.size):
-        raise ValueError(f"depth: only {100 * valid.mean():.2f} % of the pixels have depth; the "
-                         "metric view finds the garment in the depth and needs it")
+        raise NoGarmentError(f"depth: only {100 * valid.mean():.2f} % of the pixels have depth; "
+                             "the metric view finds the garment in the depth and needs it")
     jump = _JUMP_M + _JUMP_REL * d
     smooth = valid.copy()
     for axis in (0, 1):
@@ -159,8 +170,8 @@ def find_garment(depth: np.ndarray, fx: float, fy: float
     mean = np.bincount(comp, weights=flat, minlength=count) / np.maximum(pixels, 1)
     big_layers = [i for i in range(1, count) if area[i] >= MIN_LAYER_AREA_M2]
     if not big_layers:
-        raise ValueError(f"depth: no smooth surface of at least {MIN_LAYER_AREA_M2} m² (no "
-                         "garment in front of a background); the metric view needs one")
+        raise NoGarmentError(f"depth: no smooth surface of at least {MIN_LAYER_AREA_M2} m² "
+                             "(no garment in front of a background); the metric view needs one")
     near = min(mean[i] for i in big_layers)
     chosen = [i for i in big_layers if mean[i] <= near + LAYER_SPAN_M]
     member = np.isin(comp, chosen).reshape(d.shape)
@@ -201,10 +212,10 @@ def view_window(depth: np.ndarray, camera: Any, px_per_cm: float, *,
     sy = px_per_cm * 100.0 * z / fy
     size = (max(1, math.ceil((y1 - y0) * sy)), max(1, math.ceil((x1 - x0) * sx)))
     if size[0] * size[1] > MAX_VIEW_PIXELS:
-        raise ValueError(f"depth: the near surface at {z:.2f} m spans {(x1 - x0) / fx * z:.2f} x "
-                         f"{(y1 - y0) / fy * z:.2f} m, a {size[1]}x{size[0]} view at "
-                         f"{px_per_cm} px/cm (more than {MAX_VIEW_PIXELS} pixels); no garment "
-                         "in front of a background?")
+        raise NoGarmentError(f"depth: the near surface at {z:.2f} m spans "
+                             f"{(x1 - x0) / fx * z:.2f} x {(y1 - y0) / fy * z:.2f} m, a "
+                             f"{size[1]}x{size[0]} view at {px_per_cm} px/cm (more than "
+                             f"{MAX_VIEW_PIXELS} pixels); no garment in front of a background?")
     return ViewWindow(float(x0), float(y0), float(sx), float(sy), size, (height, width), z,
                       float(px_per_cm))
 

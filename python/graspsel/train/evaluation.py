@@ -1,5 +1,7 @@
 """Scoring a model: ``evaluate`` counts a confusion matrix over a loader at full frame size
-(as inference does), ``evaluate_checkpoint`` scores a checkpoint as ``graspsel eval`` does."""
+(as inference does), ``evaluate_checkpoint`` scores a checkpoint as ``graspsel eval`` does: on
+the frames as ``Segmenter.predict`` segments them (``at="frame"``) or, for a metric-view
+checkpoint, on its views as training's validation does (``at="view"``)."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -14,6 +17,9 @@ from graspsel.checkpoint import load_checkpoint
 from graspsel.labels import IGNORE_INDEX
 from graspsel.metrics import ConfusionMatrix
 from graspsel.train.building import TensorModel, build_dataset, class_names_of
+
+# Where ``evaluate_checkpoint`` scores a metric-view checkpoint (``graspsel eval --at``).
+AT = ("frame", "view")
 
 
 @torch.no_grad()
@@ -95,10 +101,18 @@ def evaluate_checkpoint(
     grasps: bool = False,
     flip: bool = False,
     scales: Sequence[float] = (1.0,),
+    at: str = "frame",
 ) -> tuple[dict[str, Any], ConfusionMatrix, list[str], int]:
     """Score a checkpoint on a dataset split as ``graspsel eval`` does: the checkpoint's model,
     normalisation and recipe sections (dataset format, modality, resize), every frame at full
     size through :func:`evaluate`.
+
+    A checkpoint trained on metric views (its config's ``data.view``) is scored by default at
+    the frame's own pixels: each frame goes through ``Segmenter.predict`` with the frame's
+    camera (the view found in its depth, the probabilities mapped back to the frame), as a
+    user's frames are segmented. A frame whose depth shows no garment (``metric.
+    NoGarmentError``) is scored as all background, what a user gets from it (no mask, no
+    grasps), and counted under ``scores["no_garment"]``.
 
     Args:
         checkpoint: any checkpoint ``save_checkpoint`` writes (training or shipping).
@@ -110,20 +124,30 @@ def evaluate_checkpoint(
             the labels (:class:`graspsel.metrics.GraspTally`, under ``scores["grasps"]``).
         flip: test-time flip averaging (:func:`evaluate`).
         scales: test-time multi-scale averaging (:func:`evaluate`).
+        at: ``"frame"`` scores the frames as given; ``"view"`` (metric-view checkpoints only,
+            else a ValueError naming ``--at``) scores the metric views training validates on.
+            For a frame-mode checkpoint ``"frame"`` is the one scoring there is.
 
     Returns:
-        (scores as ``ConfusionMatrix.to_dict``, the confusion matrix, class names, frames).
+        (scores as ``ConfusionMatrix.to_dict``, plus ``no_garment`` for a metric-view
+        checkpoint at ``"frame"``; the confusion matrix, class names, frames).
     """
     from graspsel.models import create
     from graspsel.segmenter import NormalizedModel
     from graspsel.train.config import defaults, merge, recipe_sections
 
+    if at not in AT:
+        raise ValueError(f"--at: must be one of {', '.join(AT)}, got {at!r}")
     if not Path(data).is_dir():
         raise FileNotFoundError(f"--data: {data} is not a folder")
     ckpt = load_checkpoint(checkpoint)
     config = defaults()
     if ckpt.get("config"):
         config = merge(config, recipe_sections(ckpt["config"]), f"the config in {checkpoint}")
+    if at == "view" and config["data"]["view"] is None:
+        raise ValueError(f"--at view: {checkpoint} records no metric view (data.view is null: it "
+                         "was trained on frames as they come, so its views are the frames); "
+                         "use --at frame")
     model = create(ckpt["model"]["name"], **ckpt["model"]["kwargs"])
     try:
         model.load_state_dict(ckpt["state_dict"])
@@ -136,8 +160,19 @@ def evaluate_checkpoint(
         config["data"]["format"] = data_format
     if getattr(model, "depth_channels", 1) == 3:
         config["data"]["modality"] = "hha"
-    dataset = build_dataset(config, data, split, train=False)
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    if at == "frame" and config["data"]["view"] is not None:
+        # The frames untransformed: the metric view is Segmenter's to take, as for a user.
+        dataset = build_dataset(config, data, split, train=False, transform=None)
+        cm, no_garment, tally = _score_frames(checkpoint, dataset, config, dev, num_classes,
+                                              grasps=grasps, flip=flip, scales=scales)
+        names = class_names_of(config, dataset)
+        scores = cm.to_dict(names)
+        scores["no_garment"] = no_garment
+        if tally is not None:
+            scores["grasps"] = tally.to_dict()
+        return scores, cm, names, len(dataset)
+    dataset = build_dataset(config, data, split, train=False)
     net = TensorModel(NormalizedModel(model, ckpt["normalization"])).to(dev)
     loader = torch.utils.data.DataLoader(dataset, batch_size=1,
                                          num_workers=config["data"]["workers"])
@@ -152,6 +187,59 @@ def evaluate_checkpoint(
     return scores, cm, names, len(dataset)
 
 
+def _score_frames(checkpoint: str | Path, dataset: Any, config: Mapping[str, Any],
+                  device: torch.device, num_classes: int, *, grasps: bool, flip: bool,
+                  scales: Sequence[float]) -> tuple[ConfusionMatrix, dict[str, Any], Any]:
+    """A metric-view checkpoint's confusion matrix at the frames' own pixels, each frame
+    segmented by ``Segmenter.predict`` (the one metric-view inference there is), with its
+    no-garment count and, with ``grasps``, the grasp tally on the frame-level masks.
+
+    ``dataset`` gives untransformed frames (``load(i)``: rgb uint8, depth metres, label,
+    camera).
+    """
+    from graspsel.inference import metric
+    from graspsel.metrics import GraspTally
+    from graspsel.segmenter import Segmenter
+
+    if grasps:
+        _check_grasp_data(config)
+    # torch's thread count is the caller's choice here as in `evaluate` (Segmenter's own
+    # default, half the CPUs, is an inference default).
+    seg = Segmenter.from_checkpoint(checkpoint, device=device, backend="torch",
+                                    pad_multiple=config["eval"]["pad_multiple"], flip=flip,
+                                    scales=scales, threads=torch.get_num_threads(),
+                                    view="metric")
+    cm = ConfusionMatrix(num_classes, IGNORE_INDEX)
+    tally = GraspTally() if grasps else None
+    missed: list[str] = []
+    for i in range(len(dataset)):
+        sample = dataset.load(i)
+        name = sample.get("name", str(i))
+        camera = sample.get("camera")
+        if camera is None:
+            raise ValueError(f"--data: frame {name!r} has no camera (fx, fy, cx, cy): the "
+                             "checkpoint's metric view needs the intrinsics of every frame")
+        try:
+            pred = seg.predict(sample["rgb"], sample["depth"], camera=camera)
+        except metric.NoGarmentError:
+            # What a user gets from such a frame is no mask: all background, so a frame whose
+            # garment the depth rule misses costs its labelled pixels instead of vanishing.
+            pred = np.zeros(sample["label"].shape, np.uint8)
+            missed.append(str(name))
+        cm.update(pred, sample["label"])
+        if tally is not None:
+            meta = dataset.meta(i)
+            tally.update(pred, sample["label"], sample["depth"], dataset.camera(i),
+                         T_base_camera=meta.get("T_base_camera"))
+    return cm, {"frames": len(missed), "names": missed}, tally
+
+
+def _check_grasp_data(config: Mapping[str, Any]) -> None:
+    """``--grasps`` needs metric depth and the frames' own cameras."""
+    if config["data"]["format"] != "folder" or config["data"]["modality"] != "depth":
+        raise ValueError("--grasps: needs a folder dataset with depth (grasps need metric depth)")
+
+
 def _grasp_counter(dataset: Any, config: Mapping[str, Any]) -> tuple[Callable, Any]:
     """An ``on_frame`` callback for :func:`evaluate` that feeds a GraspTally, and the tally.
 
@@ -159,8 +247,7 @@ def _grasp_counter(dataset: Any, config: Mapping[str, Any]) -> tuple[Callable, A
     """
     from graspsel.metrics import GraspTally
 
-    if config["data"]["format"] != "folder" or config["data"]["modality"] != "depth":
-        raise ValueError("--grasps: needs a folder dataset with depth (grasps need metric depth)")
+    _check_grasp_data(config)
     if config["data"]["resize"] is not None:
         raise ValueError("--grasps: the checkpoint's config resizes frames (data.resize), so "
                          "the frames' cameras no longer fit them")
