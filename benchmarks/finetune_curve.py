@@ -20,12 +20,14 @@ every N and init:
 
     graspsel labelme --in captures_N/ ... --camera camera.json --depth-dir captures_N_depth/
     graspsel train --config training/configs/finetune.yaml --data data_N [--init shipped.pt]
-    graspsel eval --checkpoint RUN/last.pt --data heldout --split test --json --out ...
+    graspsel eval --checkpoint RUN/last.pt --data heldout --split test --json --at frame
+        (and --at view for a metric-view model: the scores training watches)
     graspsel.Pipeline(RUN/last.pt, gate 0.9 with fallback, as `graspsel grasp`) -> grasps
     graspsel.sim.trial on each held-out scene -> success, Wilson 95 % interval
 
-Rows go to a JSONL file as they finish; a re-run skips finished rows, resumes an interrupted
-fine-tune from its last.pt, and reuses the frames already written. ``--report`` writes the
+Rows go to a JSONL file as they finish; a re-run skips finished rows (rescoring at the frames'
+pixels those that hold view scores only), resumes an interrupted fine-tune from its last.pt,
+and reuses the frames already written. ``--report`` writes the
 table and an SVG plot into docs/finetune.md and docs/img/finetune_curve.svg.
 
     OMP_NUM_THREADS=1 nohup python benchmarks/finetune_curve.py --out out/finetune \\
@@ -296,11 +298,55 @@ def train(data: Path, heldout: Path, run: Path, recipe: Path, sched: dict, init:
     return spent
 
 
-def evaluate(checkpoint: Path, heldout: Path, out: Path) -> dict:
+def evaluate(checkpoint: Path, heldout: Path, out: Path, at: str = "frame") -> dict:
+    """`graspsel eval --at AT` of ``checkpoint`` on the held-out split, cached in ``out``."""
     if not (out / "metrics.json").exists():
         cli(["eval", "--checkpoint", str(checkpoint), "--data", str(heldout), "--split", "test",
-             "--json", "--out", str(out)])
+             "--json", "--at", at, "--out", str(out)])
     return json.loads((out / "metrics.json").read_text())
+
+
+def records_view(checkpoint: Path) -> bool:
+    """Whether ``checkpoint`` was trained on metric views (its config's data.view)."""
+    from graspsel.checkpoint import load_checkpoint
+
+    config = load_checkpoint(checkpoint).get("config") or {}
+    return bool((config.get("data") or {}).get("view"))
+
+
+def scores(checkpoint: Path, heldout: Path, eval_dir: Path, key: str) -> dict:
+    """A row's segmentation scores: on the held-out frames at their own pixels (what a user
+    gets; ``miou``, ``iou``), and for a metric-view model on its views too (``view``: what
+    training watches; the rows before session 16's `graspsel eval --at` held only these).
+    The view scores live in EVAL/KEY (where they always were), the frame ones in KEY-frame."""
+    frame = evaluate(checkpoint, heldout, eval_dir / f"{key}-frame", "frame")
+    view = (evaluate(checkpoint, heldout, eval_dir / key, "view")
+            if records_view(checkpoint) else None)
+    return {"scored_at": "frame", "miou": frame["miou"],
+            "pixel_accuracy": frame["pixel_accuracy"], "iou": frame["iou"],
+            "no_garment": (frame.get("no_garment") or {}).get("frames", 0),
+            "view": None if view is None else {k: view[k] for k in
+                                               ("miou", "pixel_accuracy", "iou")}}
+
+
+def upgrade_rows(rows_path: Path, heldout: Path, eval_dir: Path) -> int:
+    """Rescore the finished rows that hold view scores only (written before `graspsel eval`
+    scored frames) at the frames' own pixels, in place (the file is rewritten atomically);
+    returns how many rows changed. Nothing is retrained."""
+    from graspsel.io import atomic_write, dumps
+
+    lines = read_rows(rows_path)
+    changed = 0
+    for row in lines:
+        if "N" not in row or row.get("scored_at") == "frame":
+            continue
+        row.update(scores(Path(row["checkpoint"]), heldout, eval_dir,
+                          f"{row['init']}{row['N']}"))
+        changed += 1
+    if changed:
+        with atomic_write(rows_path) as f:
+            f.write("".join(dumps(r, indent=None) + "\n" for r in lines).encode())
+    return changed
 
 
 # Held-out scenes, simulated state included, generated once per process for the trials.
@@ -473,6 +519,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     labelme(out / "heldout_frames", heldout, camera, 1.0)
     pool = make_frames(out / "train_frames", TRAIN_SEED, args.train_frames, domain)
 
+    if upgrade_rows(rows_path, heldout, out / "eval"):
+        print("finetune_curve: finished rows rescored at the frames' own pixels",
+              file=sys.stderr, flush=True)
     done = {(r["N"], r["init"]): r for r in read_rows(rows_path) if "N" in r}
     budget = next((r for r in read_rows(rows_path) if "calibration" in r), None)
     if budget is None:
@@ -516,9 +565,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 epochs = int(load_checkpoint(checkpoint)["epoch"])
                 row.update(images=epochs * sched["images_per_epoch"], epochs=epochs,
                            scheduled_epochs=sched["epochs"], batch_size=sched["batch_size"])
-            scores = evaluate(checkpoint, heldout, out / "eval" / f"{init}{n}")
-            row.update(miou=scores["miou"], pixel_accuracy=scores["pixel_accuracy"],
-                       iou=scores["iou"])
+            row.update(scores(checkpoint, heldout, out / "eval", f"{init}{n}"))
             row.update(grasp_trials(checkpoint, heldout, test_names, domain, args.threads))
             row.update(finetune_seconds=seconds, recipe=str(recipe), overrides=list(args.set),
                        checkpoint=str(checkpoint), machine=machine(args.threads))
@@ -562,14 +609,16 @@ def _pct(v: float | None) -> str:
 
 def table(rows: list[dict]) -> str:
     head = ("| N | start | mIoU | " + " | ".join(c.replace("_", " ") for c in CLASSES)
-            + " | two grasps | trial success (95 % interval) | fine-tune | images seen |")
-    lines = [head, "| ---: | --- | ---: |" + " ---: |" * (len(CLASSES) + 4)]
+            + " | mIoU on the views | two grasps | trial success (95 % interval) | fine-tune"
+            " | images seen |")
+    lines = [head, "| ---: | --- | ---: |" + " ---: |" * (len(CLASSES) + 5)]
     for r in sorted(rows, key=lambda r: (r["N"], r["init"] != "shipped")):
         t = r["trial_success"]
         lo, hi = t["ci95"]
         iou = [_pct(r["iou"].get(c)) for c in CLASSES]
         lines.append(
             f"| {r['N']} | {r['init']} | {_pct(r['miou'])} | " + " | ".join(iou)
+            + f" | {_pct((r.get('view') or {}).get('miou'))}"
             + f" | {r['two_grasps']['k']} / {r['two_grasps']['n']}"
             f" | {t['k']} / {t['n']} ({_pct(lo)}-{_pct(hi)} %)"
             f" | {r['finetune_seconds'] / 60:.1f} min | {r['images']} |")

@@ -66,7 +66,10 @@ def test_curve_end_to_end_and_resume(tmp_path, capsys):
     assert set(by_key) == {(0, "shipped"), (2, "shipped"), (2, "scratch")}
     for (n, _), r in by_key.items():
         assert set(r["iou"]) == set(fc.CLASSES)
-        assert 0.0 <= r["miou"] <= 1.0
+        assert 0.0 <= r["miou"] <= 1.0 and r["scored_at"] == "frame"
+        # The shipped model is a metric-view one: its views are scored too; the tiny
+        # recipe's frame-mode runs have no views.
+        assert (r["view"] is not None) == fc.records_view(Path(r["checkpoint"]))
         assert r["two_grasps"]["n"] == 2 and r["trial_success"]["n"] == 2
         lo, hi = r["trial_success"]["ci95"]
         assert 0.0 <= lo <= r["trial_success"]["rate"] <= hi <= 1.0
@@ -94,6 +97,23 @@ def test_curve_end_to_end_and_resume(tmp_path, capsys):
     assert last.stat().st_mtime_ns == stamp
     redone = json.loads((out / "rows.jsonl").read_text().splitlines()[-1])
     assert redone["finetune_seconds"] == by_key[(2, "scratch")]["finetune_seconds"]
+
+    # Rows written before frames were scored (view scores only) are rescored in place on the
+    # next run, not retrained: the frame scores come back, the view ones are kept.
+    rows_now = [json.loads(line) for line in (out / "rows.jsonl").read_text().splitlines()]
+    legacy = [r if "N" not in r else {k: v for k, v in r.items()
+                                      if k not in ("scored_at", "view", "no_garment")}
+              for r in rows_now]
+    for r in legacy:
+        if r.get("N") == 0:
+            r["miou"] = -1.0  # what a stale row held is replaced
+    (out / "rows.jsonl").write_text("".join(json.dumps(r) + "\n" for r in legacy))
+    fourth = _run(out, capsys)
+    assert fourth["ran"] == [] and last.stat().st_mtime_ns == stamp
+    upgraded = [json.loads(line) for line in (out / "rows.jsonl").read_text().splitlines()]
+    assert [r.get("scored_at") for r in upgraded if "N" in r] == ["frame"] * 3
+    assert {(r["N"], r["init"]): r["miou"] for r in upgraded if "N" in r} == {
+        (r["N"], r["init"]): r["miou"] for r in rows_now if "N" in r}
 
     docs = tmp_path / "docs" / "finetune.md"
     docs.parent.mkdir()
