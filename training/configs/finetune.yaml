@@ -1,7 +1,8 @@
 # Fine-tuning the shipped model on a few labelled frames of your own (docs/finetune.md,
-# docs/model-card.md "Fine-tuning on real captures"). A STARTING POINT: every value below is
-# carried over from the shipped model's last stage or reasoned, not yet chosen by the learning
-# curve (benchmarks/finetune_curve.py), which is what will set them.
+# docs/model-card.md "Fine-tuning on real captures"). Measured by the learning curve
+# (benchmarks/finetune_curve.py, session 16) on a domain the shipped model never saw (ZED 2
+# passive stereo at 1280x720); its values were reasoned and then measured as they are, not
+# searched: no other learning rate, budget or freezing was tried.
 #
 #   graspsel train --config training/configs/finetune.yaml --data data/real --out runs/real \
 #       --init "$(python -c 'import graspsel.segmenter as s; print(s.default_weights_path())')" \
@@ -9,14 +10,12 @@
 #   graspsel eval --checkpoint runs/real/last.pt --data data/real --split test --json
 #
 # Stop rule: a fixed budget of images seen, not of epochs, so that a few frames get as many
-# steps as many frames do: E = about 400 / (frames // 4 * 4) (the loader drops the last
-# incomplete batch), e.g. 50 epochs for 10 frames, 17 for 25 (the default below), 8 for 50.
-# Sized by one measured run (session of issue 27; this 2-core AMD EPYC, loaded: load average
-# 6-9 with other jobs; one thread, float32): N = 10 d435 frames at 480x640 from the shipped
-# weights, 20 epochs of 8 images in 422 s, 17-24 s an epoch, 0.33-0.54 images/s (median
-# 0.40). 400 images are then about 17.5 minutes, inside the 20 the issue allows for N <= 50;
-# an idle machine sees more in that time (benchmarks/finetune_curve.py measures its own
-# budget). No early stop: there is no frame to choose on but the test split, so score last.pt
+# steps as many frames do: E = about 725 / (frames // 4 * 4) (the loader drops the last
+# incomplete batch), e.g. 91 epochs for 10 frames, 30 for 25, 15 for 50, 5 for 150. 725 is
+# what 10 minutes of one thread of this 2-core AMD EPYC gave the curve (1.34 images/s of
+# 256x256 crops of metric views, calibrated; 9.3-11.1 minutes per fine-tune measured), inside
+# the 20 minutes the issue allows for N <= 50. The default epochs below (30) are for 25
+# frames. No early stop: there is no frame to choose on but the test split, so score last.pt
 # (best.pt is chosen on the frames it is scored on).
 #
 # Why each choice:
@@ -53,7 +52,7 @@ data:
   workers: 0
   view: {kind: metric, px_per_cm: 7.0}
 train:
-  epochs: 17
+  epochs: 30
   batch_size: 4
   lr: 0.005
   momentum: 0.9
