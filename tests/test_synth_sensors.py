@@ -1,7 +1,7 @@
 """Tests of the sensor presets (`synth.sensors`) and their depth models (`synth.stereo`,
-`synth.tof`, `synth.passive`): intrinsics and hole statistics in their documented ranges, one seed seen by two
-presets is one garment, drape and room, the camera frames the collar, and the plumbing through
-`write_dataset` and `graspsel synth --sensor`."""
+`synth.tof`, `synth.passive`): intrinsics and hole statistics in their documented ranges, one
+seed seen by two presets is one garment, drape and room, the camera frames the collar, and the
+plumbing through `write_dataset` and `graspsel synth --sensor`."""
 
 from __future__ import annotations
 
@@ -245,7 +245,7 @@ def test_passive_bleeds_the_near_depth_over_the_far_side_of_an_edge_only():
 def test_zed2_is_held_out_of_mixed_and_needs_the_image():
     assert "zed2" in sensors.SENSORS and "zed2" not in sensors.MIXED
     assert sensors.get("zed2").depth_model == "passive"
-    with pytest.raises(ValueError, match="^image"):
+    with pytest.raises(ValueError, match=r"^image"):
         sensors.simulate_depth("passive", np.ones((4, 4)), _flat(4, 4), np.ones((4, 4)),
                                (5.0, 5.0, 1.5, 1.5), passive.PassiveParams(),
                                np.random.default_rng(0))
