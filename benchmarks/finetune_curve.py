@@ -462,7 +462,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--size", type=int, nargs=2, default=(720, 1280), metavar=("H", "W"))
     ap.add_argument("--drape-steps", type=int, default=90, help="cloth steps per scene")
     ap.add_argument("--recipe", default=str(RECIPE), help="training recipe (YAML)")
-    ap.add_argument("--minutes", type=float, default=15.0,
+    ap.add_argument("--minutes", type=float, default=10.0,
                     help="time budget per fine-tune, turned into images seen by a measured "
                     "throughput (the same images for every N and both inits)")
     ap.add_argument("--images", type=int,
