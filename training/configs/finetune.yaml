@@ -29,8 +29,8 @@
 #   and the scale, which the encoders' first stages see; batch norm keeps training (batch 4).
 # - View: the metric view at 7 px/cm (data.view), the scale the shipped model was trained at
 #   since session 15; a frame-mode fine-tune would move its collars to the camera's own scale
-#   and lose what the metric training bought. Chosen by reasoning, not by a measured A/B
-#   against frame mode. The dataset's meta/ holds the intrinsics `graspsel labelme --camera`
+#   and lose what the metric training bought. Measured once at N = 25 (docs/finetune.md):
+#   frame mode 76.9 % mIoU and 36/50 trials against 79.3 % and 42/50 in the view. The dataset's meta/ holds the intrinsics `graspsel labelme --camera`
 #   wrote, which the view needs.
 # - Augmentation: metric-mixed.yaml's (the view fixes the scale, so only the garment's own
 #   +-10 % depth spread is drawn: 0.85-1.18); 256x256 crops of the view centred on the outer
