@@ -20,7 +20,7 @@
 use ndarray::ArrayView2;
 
 use crate::error::{Error, Result};
-use crate::flatness::Flatness;
+use crate::flatness::{flatness_of_means, Flatness};
 use crate::mask::Collar;
 use crate::nearest::Offset;
 use crate::work::Work;
@@ -262,20 +262,6 @@ pub fn offset_directions(offsets: &[Offset]) -> Vec<(f64, f64)> {
             }
         })
         .collect()
-}
-
-/// F of the weighted means of c, s and a = s·c: eq. 9 (`Paper`) or the circular variance.
-#[inline]
-pub fn flatness_of_means(measure: Flatness, c: f64, s: f64, a: f64, a2: f64) -> f64 {
-    let f = match measure {
-        Flatness::Circular => 1.0 - c.hypot(s),
-        Flatness::Paper => {
-            let mu = c * s;
-            a2 - 2.0 * mu * a + mu * mu
-        }
-    };
-    // Both measures are ≥ 0; rounding can leave −1e-17 on a perfectly flat window.
-    f.max(0.0)
 }
 
 /// Calls `emit(k, F)` for every candidate outer pixel k, in the order of `collar.outer`, with

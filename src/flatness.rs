@@ -159,20 +159,12 @@ pub fn for_each_flatness(
     min_neighbours: usize,
     measure: Flatness,
     work: &mut Work,
-    mut emit: impl FnMut(usize, f64),
+    emit: impl FnMut(usize, f64),
 ) {
     let Some(offsets) = offsets else {
         return;
     };
-    // The outer pixels' bounding box bounds every window's rows and columns.
-    let (mut lo, mut hi) = ((u32::MAX, u32::MAX), (0u32, 0u32));
-    for &(r, c) in collar.outer.iter() {
-        lo = (lo.0.min(r), lo.1.min(c));
-        hi = (hi.0.max(r), hi.1.max(c));
-    }
-    let extent = |a: u32, b: u32| b.saturating_sub(a) as usize + 1;
-    let shift = fixed_point_shift(radius, extent(lo.0, hi.0), extent(lo.1, hi.1));
-    let scale = (2.0f64).powi(shift);
+    let scale = fixed_point_scale(collar, radius);
     // Truncation (one instruction, unlike round's libm call) errs by < 2^-shift per term.
     let fixed = |x: f64| (x * scale) as i64;
     let value = |o: &Offset| {
@@ -202,6 +194,61 @@ pub fn for_each_flatness(
         })
         .collect();
     let value = |k: usize| table[index[k] as usize];
+    emit_square_flatness(
+        collar,
+        value,
+        scale,
+        radius,
+        min_neighbours,
+        measure,
+        work,
+        emit,
+    );
+}
+
+/// The fixed-point scale 2^shift of a collar's window sums: the outer pixels' bounding box
+/// bounds every window's rows and columns (see [`fixed_point_shift`]).
+fn fixed_point_scale(collar: &Collar, radius: usize) -> f64 {
+    let (mut lo, mut hi) = ((u32::MAX, u32::MAX), (0u32, 0u32));
+    for &(r, c) in collar.outer.iter() {
+        lo = (lo.0.min(r), lo.1.min(c));
+        hi = (hi.0.max(r), hi.1.max(c));
+    }
+    let extent = |a: u32, b: u32| b.saturating_sub(a) as usize + 1;
+    let shift = fixed_point_shift(radius, extent(lo.0, hi.0), extent(lo.1, hi.1));
+    (2.0f64).powi(shift)
+}
+
+/// F of the (weighted) means of c, s, a = s·c and a² over a window: eq. 9 (`Paper`) or the
+/// circular variance. Shared by the square window here and the Gaussian one
+/// ([`crate::direction`]).
+#[inline]
+pub fn flatness_of_means(measure: Flatness, c: f64, s: f64, a: f64, a2: f64) -> f64 {
+    let f = match measure {
+        Flatness::Circular => 1.0 - c.hypot(s),
+        Flatness::Paper => {
+            let mu = c * s;
+            a2 - 2.0 * mu * a + mu * mu
+        }
+    };
+    // Both measures are ≥ 0; rounding can leave −1e-17 on a perfectly flat window.
+    f.max(0.0)
+}
+
+/// The square window's sums of fixed-point `value`s (at `scale`) and F of every candidate
+/// (at least `min_neighbours` other outer pixels in the (2r+1)² square), for both direction
+/// fields.
+#[allow(clippy::too_many_arguments)]
+fn emit_square_flatness(
+    collar: &Collar,
+    value: impl Fn(usize) -> Sums,
+    scale: f64,
+    radius: usize,
+    min_neighbours: usize,
+    measure: Flatness,
+    work: &mut Work,
+    mut emit: impl FnMut(usize, f64),
+) {
     window_sums(collar, value, radius, work, |k, &[m, sc, ss, sa, sa2]| {
         if ((m - 1) as u64) < min_neighbours as u64 {
             return;
@@ -210,16 +257,10 @@ pub fn for_each_flatness(
         // ~1e-16 relative, far below FLATNESS_RESOLUTION.
         let inv = 1.0 / (scale * m as f64);
         let mean = |t: i64| t as f64 * inv;
-        let (mean_c, mean_s) = (mean(sc), mean(ss));
-        let f = match measure {
-            Flatness::Circular => 1.0 - mean_c.hypot(mean_s),
-            Flatness::Paper => {
-                let mu = mean_c * mean_s;
-                mean(sa2) - 2.0 * mu * mean(sa) + mu * mu
-            }
-        };
-        // Both measures are ≥ 0; rounding can leave −1e-17 on a perfectly flat window.
-        emit(k, f.max(0.0));
+        emit(
+            k,
+            flatness_of_means(measure, mean(sc), mean(ss), mean(sa), mean(sa2)),
+        );
     });
 }
 
@@ -234,16 +275,9 @@ pub fn for_each_flatness_of(
     min_neighbours: usize,
     measure: Flatness,
     work: &mut Work,
-    mut emit: impl FnMut(usize, f64),
+    emit: impl FnMut(usize, f64),
 ) {
-    let (mut lo, mut hi) = ((u32::MAX, u32::MAX), (0u32, 0u32));
-    for &(r, c) in collar.outer.iter() {
-        lo = (lo.0.min(r), lo.1.min(c));
-        hi = (hi.0.max(r), hi.1.max(c));
-    }
-    let extent = |a: u32, b: u32| b.saturating_sub(a) as usize + 1;
-    let shift = fixed_point_shift(radius, extent(lo.0, hi.0), extent(lo.1, hi.1));
-    let scale = (2.0f64).powi(shift);
+    let scale = fixed_point_scale(collar, radius);
     let fixed = |x: f64| (x * scale) as i64;
     let values: Pooled<Sums> = dirs
         .iter()
@@ -252,28 +286,15 @@ pub fn for_each_flatness_of(
             [1, fixed(c), fixed(s), fixed(a), fixed(a * a)]
         })
         .collect();
-    window_sums(
+    emit_square_flatness(
         collar,
         |k| values[k],
+        scale,
         radius,
+        min_neighbours,
+        measure,
         work,
-        |k, &[m, sc, ss, sa, sa2]| {
-            if ((m - 1) as u64) < min_neighbours as u64 {
-                return;
-            }
-            let inv = 1.0 / (scale * m as f64);
-            let mean = |t: i64| t as f64 * inv;
-            emit(
-                k,
-                crate::direction::flatness_of_means(
-                    measure,
-                    mean(sc),
-                    mean(ss),
-                    mean(sa),
-                    mean(sa2),
-                ),
-            );
-        },
+        emit,
     );
 }
 
