@@ -100,3 +100,19 @@ def test_grasp_refuses_a_bad_margin_before_any_file_is_read(tmp_path, capsys, va
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1, err
     assert "--margin-cm: must be 0..100 centimetres" in err
+
+
+def test_pipeline_passes_the_field_through_with_its_margin():
+    """Pipeline's defaults stay the margin alone (docs/select.md, "Direction field": the trial
+    did not favour the field); the field is the user's to ask for, and keeps the margin."""
+    s = collar_example()
+    rgb = np.zeros((*s.mask.shape, 3), np.uint8)
+    opts = {"direction": "normal", "window": "gaussian", "flatness": "circular",
+            "radius_cm": 4.0, "normal_sigma_cm": 0.2}
+    pipe = Pipeline(FixedMask(s.mask), camera=s.camera, **opts)
+    assert pipe.select_options == {**opts, "margin_cm": 0.6}
+    got = pipe.grasps(rgb, s.depth)
+    want = graspsel.select_report(s.mask, s.depth, camera=s.camera, **opts, margin_cm=0.6)
+    assert pixels(got) == pixels(want) and len(want.grasps) == 2
+    plain = Pipeline(FixedMask(s.mask), camera=s.camera)
+    assert "direction" not in plain.select_options and "window" not in plain.select_options

@@ -10,7 +10,6 @@ import pytest
 
 import graspsel
 from graspsel.examples import collar_example
-from graspsel.pipeline import Pipeline
 
 FIELD = {"direction": "normal", "window": "gaussian", "flatness": "circular"}
 
@@ -137,32 +136,3 @@ def test_flatness_map_takes_the_field():
     assert np.isfinite(f).sum() > 0
     assert np.isnan(f[s.mask != 1]).all()
     assert (f[np.isfinite(f)] >= 0).all() and (f[np.isfinite(f)] <= 1).all()
-
-
-class FixedMask:
-    num_classes = 4
-
-    def __init__(self, mask: np.ndarray) -> None:
-        self.mask = mask
-
-    def predict(self, rgb, depth, **_):
-        return self.mask
-
-
-def pixels(result) -> list:
-    return [(g.side, g.pixel) for g in result.grasps]
-
-
-def test_pipeline_passes_the_field_through_with_its_margin():
-    """Pipeline's defaults stay the margin alone (docs/select.md, "Direction field": the trial
-    did not favour the field); the field is the user's to ask for, and keeps the margin."""
-    s = collar_example()
-    rgb = np.zeros((*s.mask.shape, 3), np.uint8)
-    opts = {**FIELD, "radius_cm": 4.0, "normal_sigma_cm": 0.2}
-    pipe = Pipeline(FixedMask(s.mask), camera=s.camera, **opts)
-    assert pipe.select_options == {**opts, "margin_cm": 0.6}
-    got = pipe.grasps(rgb, s.depth)
-    want = graspsel.select_report(s.mask, s.depth, camera=s.camera, **opts, margin_cm=0.6)
-    assert pixels(got) == pixels(want) and len(want.grasps) == 2
-    plain = Pipeline(FixedMask(s.mask), camera=s.camera)
-    assert "direction" not in plain.select_options and "window" not in plain.select_options

@@ -102,6 +102,12 @@ def occluded(depth: np.ndarray, shift: float) -> np.ndarray:
     return moved < behind - 0.5
 
 
+def millimetres(measured: np.ndarray, missing: np.ndarray) -> np.ndarray:
+    """A depth model's output: ``measured`` metres as uint16 millimetres (the sensors' unit),
+    rounded and clipped to the type, 0 where ``missing``."""
+    return np.where(missing, 0, np.clip(np.round(measured * 1000.0), 0, 65535)).astype(np.uint16)
+
+
 def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:
     """Binary dilation with a square of half width ``radius`` (separable max filter)."""
     if radius <= 0:
@@ -191,7 +197,7 @@ def simulate(
     disparity = np.round(fb / np.maximum(noisy, 1e-3) * SUBPIXEL) / SUBPIXEL
     measured = fb / np.maximum(disparity, 1.0 / SUBPIXEL)
     missing = ~valid | shadow | steep | edge | dropout | out_of_range
-    mm = np.where(missing, 0, np.clip(np.round(measured * 1000.0), 0, 65535)).astype(np.uint16)
+    mm = millimetres(measured, missing)
     causes = {
         "shadow": shadow & valid,
         "steep": steep & valid,

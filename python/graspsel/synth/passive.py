@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graspsel.synth.kinect import occluded
-from graspsel.synth.stereo import independent_losses, logistic_loss, unit_noise
+from graspsel.synth.kinect import millimetres, occluded
+from graspsel.synth.stereo import disparity_depth, independent_losses, logistic_loss
 
 BASELINE = 0.120
 
@@ -140,13 +140,11 @@ def simulate(
     bled = behind & (rng.random((h, w), dtype=np.float32) < params.bleed)
     z_seen = np.where(bled, nearest, zz)
 
-    corr = unit_noise((h, w), max(1.0, 2.0 * params.window), rng)
-    err = params.subpixel * (0.8 * corr + 0.6 * rng.standard_normal((h, w), dtype=np.float32))
-    fb = fx * params.baseline
-    measured = fb / np.maximum(fb / z_seen + err, 1e-6)
+    measured = disparity_depth(z_seen, fx * params.baseline, params.subpixel,
+                               max(1.0, 2.0 * params.window), rng)
     out_of_range = (z_seen < params.min_range) | (z_seen > params.max_range)
     missing = ~valid | band | hidden | flat | dark | out_of_range
-    mm = np.where(missing, 0, np.clip(np.round(measured * 1000.0), 0, 65535)).astype(np.uint16)
+    mm = millimetres(measured, missing)
     causes = {
         "band": band & valid,
         "occlusion": hidden & valid,

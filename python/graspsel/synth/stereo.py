@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graspsel.synth.kinect import _dilate, depth_edges, occluded
+from graspsel.synth.kinect import _dilate, depth_edges, millimetres, occluded
 from graspsel.synth.render import value_noise
 
 # D435 stereo baseline (datasheet) and the width of the depth mode the model assumes: 848x480,
@@ -152,6 +152,18 @@ def unit_noise(shape: tuple[int, int], scale: float, rng: np.random.Generator) -
     return ((corr - corr.mean()) / max(float(corr.std()), 1e-9)).astype(np.float32)
 
 
+def disparity_depth(z: np.ndarray, fb: float, subpixel: float, correlation: float,
+                    rng: np.random.Generator) -> np.ndarray:
+    """What a stereo matcher measures at true depth ``z`` (metres, float32): a disparity
+    error of RMS ``subpixel`` pixels, 0.8 of it correlated over ``correlation`` pixels (the
+    matching window) and 0.6 independent (unit RMS together), turned back into depth by
+    ``fb`` = focal (px) x baseline (m), so the depth error grows as z²."""
+    shape = z.shape
+    corr = unit_noise(shape, correlation, rng)
+    err = subpixel * (0.8 * corr + 0.6 * rng.standard_normal(shape, dtype=np.float32))
+    return fb / np.maximum(fb / z + err, 1e-6)
+
+
 def independent_losses(probs: list[np.ndarray], rng: np.random.Generator) -> list[np.ndarray]:
     """Masks of independent losses of per-pixel probabilities ``probs``, from one uniform draw
     per pixel: each cause takes its share of what the earlier ones left, so a pixel is lost
@@ -222,13 +234,11 @@ def simulate(
     dropout = blob > thresh
     out_of_range = (zz < params.min_range) | (zz > params.max_range)
 
-    # Disparity error in depth pixels, partly correlated over the matching window; unit RMS.
-    corr = unit_noise((h, w), max(1.0, params.correlation * px), rng)
-    err = params.subpixel * (0.8 * corr + 0.6 * rng.standard_normal((h, w), dtype=np.float32))
-    fb = params.focal * params.baseline
-    measured = fb / np.maximum(fb / zz + err, 1e-6)
+    # Disparity error in depth pixels, partly correlated over the matching window.
+    measured = disparity_depth(zz, params.focal * params.baseline, params.subpixel,
+                               max(1.0, params.correlation * px), rng)
     missing = ~valid | band | hidden | edge | dark | glossy | dropout | out_of_range
-    mm = np.where(missing, 0, np.clip(np.round(measured * 1000.0), 0, 65535)).astype(np.uint16)
+    mm = millimetres(measured, missing)
     causes = {
         "band": band & valid,
         "occlusion": hidden & valid,

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graspsel.synth.kinect import _dilate, depth_edges, occluded
+from graspsel.synth.kinect import _dilate, depth_edges, millimetres, occluded
 from graspsel.synth.stereo import incidence_cosine, logistic_loss, unit_noise
 
 # NFOV unbinned: 640 px over 75° horizontally (hardware specification).
@@ -182,7 +182,7 @@ def simulate(
         mix = rng.random(len(iy))
         measured[iy, ix] = lo + mix * (hi - lo)
     missing = ~valid | hidden | low | edge_lost | out_of_range
-    mm = np.where(missing, 0, np.clip(np.round(measured * 1000.0), 0, 65535)).astype(np.uint16)
+    mm = millimetres(measured, missing)
     causes = {
         "occlusion": hidden & valid,
         "low_signal": low & valid,
