@@ -98,6 +98,26 @@ def test_probabilities_through_the_view_and_back_are_smooth_functions_of_themsel
     assert np.isnan(back[~_inside(window, field.shape, -1)]).all()
 
 
+@pytest.mark.parametrize("nearest", [False, True])
+@pytest.mark.parametrize("px_per_cm", [3.0, 7.0, 13.0])
+def test_the_footprint_is_the_smallest_block_holding_every_value_from_the_view(nearest,
+                                                                              px_per_cm):
+    """from_view writes the fill outside view_footprint's block and a view value in every row
+    and column of it (a NaN fill tells the two apart): the block is neither too small (a
+    value outside) nor too large (a border row or column of fill only)."""
+    depth, _, _ = _scene(z=0.8, height=720, width=1280)
+    window = metric.view_window(depth, CAMERA, px_per_cm)
+    view = np.random.default_rng(1).random((1, 2, *window.size), dtype=np.float32)
+    back = metric.from_view(view, window, nearest=nearest, fill=np.nan)[0, 0]
+    rows, cols = metric.view_footprint(window, nearest=nearest)
+    assert 0 < rows.stop - rows.start < 720 and 0 < cols.stop - cols.start < 1280
+    outside = np.ones(back.shape, bool)
+    outside[rows, cols] = False
+    assert np.isnan(back[outside]).all()
+    block = back[rows, cols]
+    assert not np.isnan(block).any()
+
+
 @pytest.mark.parametrize("z", [0.6, 1.0, 1.4])
 def test_the_garment_is_found_through_holes_and_the_view_has_px_per_cm(z):
     """The near layer's distance and box come back despite 20 % holes; its 30 cm width is

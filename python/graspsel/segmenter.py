@@ -470,20 +470,25 @@ class Segmenter:
             depth_a = depth_array(depth, size, depth_channels=self.depth_channels,
                                   depth_scale=depth_scale, default_scale=default_scale)
         if self.view == "metric":
-            probs = self._metric_probabilities(rgb_a, depth_a, camera)
+            probs, (rows, cols) = self._metric_probabilities(rgb_a, depth_a, camera)
+            # Outside the view's footprint the probabilities are background's one-hot, whose
+            # argmax is 0: the argmax of the block alone gives the same mask, faster.
+            mask = np.zeros(size, np.uint8)
+            mask[rows, cols] = probs[:, rows, cols].argmax(axis=0)
         else:
             probs = frames.class_probabilities(self.net, rgb_a, depth_a, flip=self.flip,
                                                scales=self.scales,
                                                pad_multiple=self.pad_multiple,
                                                rgb_fill=self._rgb_fill)[0]
-        mask = probs.argmax(axis=0).astype(np.uint8)
+            mask = probs.argmax(axis=0).astype(np.uint8)
         if return_probs:
             return mask, probs
         return mask
 
-    def _metric_probabilities(self, rgb: np.ndarray, depth: np.ndarray | None,
-                              camera: Any) -> np.ndarray:
-        """``(C, H, W)`` probabilities of the frame, computed on its metric view."""
+    def _metric_probabilities(self, rgb: np.ndarray, depth: np.ndarray | None, camera: Any
+                              ) -> tuple[np.ndarray, tuple[slice, slice]]:
+        """``(C, H, W)`` probabilities of the frame, computed on its metric view, and the frame
+        block the view covers (background's one-hot lies outside it)."""
         if depth is None:
             raise ValueError("depth is required by the metric view")
         assert self.px_per_cm is not None
@@ -497,7 +502,8 @@ class Segmenter:
         # Off the view lies the background the garment rule left out: class 0, certain.
         background = np.zeros(self.num_classes, np.float32)
         background[0] = 1.0
-        return metric.from_view(probs_v, window, fill=background)[0]
+        return (metric.from_view(probs_v, window, fill=background)[0],
+                metric.view_footprint(window))
 
     def __repr__(self) -> str:
         view = "frame" if self.view == "frame" else f"metric {self.px_per_cm:g} px/cm"

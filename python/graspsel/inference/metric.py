@@ -39,6 +39,7 @@ __all__ = [
     "find_garment",
     "from_view",
     "to_view",
+    "view_footprint",
     "view_window",
 ]
 
@@ -220,16 +221,24 @@ def view_window(depth: np.ndarray, camera: Any, px_per_cm: float, *,
                       float(px_per_cm))
 
 
+def _on_source(pos: np.ndarray, n_in: int, nearest: bool) -> np.ndarray:
+    """Which resampling positions ``pos`` (pixel-centre coordinates) take a source value rather
+    than the fill: nearest, the rounded index lies on the source; bilinear, the position lies
+    within the source's outer pixel edges."""
+    if nearest:
+        idx = np.floor(pos + 0.5)
+        return (idx >= 0) & (idx < n_in)
+    return (pos >= -0.5) & (pos <= n_in - 0.5)
+
+
 def _taps(pos: np.ndarray, n_in: int, nearest: bool
           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """1-D resampling at source positions ``pos`` (pixel-centre coordinates): low and high
     indices, the weight of high, and which positions lie on the source."""
+    inside = _on_source(pos, n_in, nearest)
     if nearest:
-        idx = np.floor(pos + 0.5).astype(np.intp)
-        inside = (idx >= 0) & (idx < n_in)
-        idx = np.clip(idx, 0, n_in - 1)
+        idx = np.clip(np.floor(pos + 0.5).astype(np.intp), 0, n_in - 1)
         return idx, idx, np.zeros(pos.shape, np.float32), inside
-    inside = (pos >= -0.5) & (pos <= n_in - 0.5)
     low = np.floor(pos).astype(np.intp)
     frac = (pos - low).astype(np.float32)
     high = np.clip(low + 1, 0, n_in - 1)
@@ -272,10 +281,42 @@ def to_view(x: np.ndarray, window: ViewWindow, *, nearest: bool = False,
     return _resample(x, rows, cols, nearest, fill)
 
 
+def _frame_positions(window: ViewWindow) -> tuple[np.ndarray, np.ndarray]:
+    """The view positions (pixel-centre coordinates) of the frame's rows and columns."""
+    height, width = window.frame_size
+    rows = (np.arange(height, dtype=np.float64) + 0.5 - window.y0) * window.sy - 0.5
+    cols = (np.arange(width, dtype=np.float64) + 0.5 - window.x0) * window.sx - 0.5
+    return rows, cols
+
+
+def _span(inside: np.ndarray) -> slice:
+    """The run of True in a monotonic mapping's ``inside`` (one run, or none) as a slice."""
+    hits = np.flatnonzero(inside)
+    return slice(int(hits[0]), int(hits[-1]) + 1) if hits.size else slice(0, 0)
+
+
+def view_footprint(window: ViewWindow, *, nearest: bool = False) -> tuple[slice, slice]:
+    """The block of frame rows and columns that :func:`from_view` takes from the view; every
+    frame pixel outside it gets the fill. One block, because the mapping is monotonic along
+    each axis.
+
+    Args:
+        window: from :func:`view_window`.
+        nearest: as for :func:`from_view` (bilinear reaches half a view pixel further).
+    """
+    rows, cols = _frame_positions(window)
+    h, w = window.size
+    return _span(_on_source(rows, h, nearest)), _span(_on_source(cols, w, nearest))
+
+
 def from_view(x: np.ndarray, window: ViewWindow, *, nearest: bool = False,
               fill: Any = 0.0) -> np.ndarray:
     """View ``(N, C, h, w)`` mapped back to the frame ``(N, C, H, W)`` (the inverse of
     :func:`to_view`).
+
+    Only the frame block the view covers (:func:`view_footprint`) is resampled, the rest is
+    written with ``fill`` directly: a garment fills a sixth of a 1280x720 frame, and the
+    frame-sized gather was a fifth of a metric ``predict`` there (docs/pipeline.md).
 
     Args:
         x: the view's arrays (e.g. class probabilities).
@@ -283,10 +324,14 @@ def from_view(x: np.ndarray, window: ViewWindow, *, nearest: bool = False,
         nearest: nearest neighbour (labels), else bilinear (probabilities).
         fill: the value of frame pixels outside the view (e.g. background's one-hot).
     """
-    height, width = window.frame_size
-    rows = (np.arange(height, dtype=np.float64) + 0.5 - window.y0) * window.sy - 0.5
-    cols = (np.arange(width, dtype=np.float64) + 0.5 - window.x0) * window.sx - 0.5
-    return _resample(x, rows, cols, nearest, fill)
+    rows, cols = _frame_positions(window)
+    r, c = view_footprint(window, nearest=nearest)
+    dtype = x.dtype if nearest else np.float32
+    out = np.empty((*x.shape[:2], *window.frame_size), dtype)
+    out[...] = np.asarray(fill, dtype).reshape(-1, 1, 1)
+    if r.stop > r.start and c.stop > c.start:
+        out[:, :, r, c] = _resample(x, rows[r], cols[c], nearest, fill)
+    return out
 
 
 def check_view_spec(value: Any, where: str) -> dict[str, Any] | None:
