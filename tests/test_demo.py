@@ -84,9 +84,12 @@ def assert_same_values(d, img, scene, shipped):
                           ).grasps(scene.rgb, scene.depth)
         mask, want = result.mask, result.grasps
     else:
-        mask = scene.label
+        from graspsel.pipeline import DEFAULT_FIELD, DEFAULT_MARGIN_CM
+
+        mask = scene.label  # the Pipeline's default selection on the exact labels
         want = graspsel.select(mask, scene.depth, camera=scene.camera,
-                               T_base_camera=scene.T_base_camera)
+                               T_base_camera=scene.T_base_camera, **DEFAULT_FIELD,
+                               margin_cm=DEFAULT_MARGIN_CM)
     assert [tuple(g["pixel"]) for g in d["grasps"]] == [g.pixel for g in want]
     for name, label in (("outer_edge", 1), ("inner_edge", 2)):
         assert d["mask"]["pixels"][name] == int((mask == label).sum())
@@ -153,9 +156,12 @@ def test_labels_flag_uses_the_exact_labels_and_says_so(tmp_path, cached_scene, s
     assert d["mask_vs_labels"]["miou"] == 1.0
     assert d["trial"] == {"run": False, "reason": "--no-trial"}
     import graspsel
+    from graspsel.pipeline import DEFAULT_FIELD, DEFAULT_MARGIN_CM
 
+    # the Pipeline's default selection (with a camera: the field and the margin) on the labels
     want = graspsel.select(scene.label, scene.depth, camera=scene.camera,
-                           T_base_camera=scene.T_base_camera)
+                           T_base_camera=scene.T_base_camera, **DEFAULT_FIELD,
+                           margin_cm=DEFAULT_MARGIN_CM)
     assert [tuple(g["pixel"]) for g in d["grasps"]] == [g.pixel for g in want]
     assert d["mask"]["pixels"]["outer_edge"] == int((scene.label == 1).sum())
 

@@ -10,7 +10,10 @@ import pytest
 
 import graspsel
 from graspsel.examples import collar_example
-from graspsel.pipeline import Pipeline, PipelineResult
+from graspsel.pipeline import DEFAULT_FIELD, DEFAULT_MARGIN_CM, Pipeline, PipelineResult
+
+# Pipeline's default selection with a camera (docs/select.md): the field and the margin.
+DEFAULTS = {**DEFAULT_FIELD, "margin_cm": DEFAULT_MARGIN_CM}
 
 torch = pytest.importorskip("torch")
 cv2 = pytest.importorskip("cv2")
@@ -275,7 +278,7 @@ def test_min_outer_prob_drops_unsure_outer_pixels_before_selection(scene):
     unsure = (scene.mask == 1) & (np.arange(scene.mask.shape[1])[None, :] < column)
     relabelled = np.where(unsure, 2, scene.mask).astype(np.uint8)
     want = graspsel.select_report(relabelled, scene.depth, camera=scene.camera,
-                                  T_base_camera=T)
+                                  T_base_camera=T, **DEFAULTS)
     assert [g.pixel for g in r.grasps] == [g.pixel for g in want.grasps]
     assert r.dropped_outer == int(unsure.sum()) > 0
     assert r.to_dict()["dropped_outer"] == r.dropped_outer
@@ -384,7 +387,8 @@ def test_trim_outer_tips_selects_on_the_trimmed_mask_and_falls_back_in_order(sce
                  trim_outer_tips=True).grasps(rgb, scene.depth)
     probs = _one_hot(scene.mask, second=3)
     trimmed, n = drop_outer_tips(scene.mask, probs, 1)
-    want = graspsel.select_report(trimmed, scene.depth, camera=scene.camera, T_base_camera=T)
+    want = graspsel.select_report(trimmed, scene.depth, camera=scene.camera, T_base_camera=T,
+                                  **DEFAULTS)
     assert [g.pixel for g in r.grasps] == [g.pixel for g in want.grasps]
     assert r.dropped_outer == n > 0 and not r.fell_back
     # With the gate too: trimmed, then gated (the 0.8 sure pixels pass a 0.5 gate) ...
@@ -394,7 +398,7 @@ def test_trim_outer_tips_selects_on_the_trimmed_mask_and_falls_back_in_order(sce
     # ... and a gate nothing passes, with the fallback, goes to the whole mask (the gate alone
     # drops everything too), saying so.
     plain = graspsel.select_report(scene.mask, scene.depth, camera=scene.camera,
-                                   T_base_camera=T)
+                                   T_base_camera=T, **DEFAULTS)
     f = Pipeline(seg, camera=scene.camera, T_base_camera=T, trim_outer_tips=True,
                  min_outer_prob=0.9, prob_fallback=True).grasps(rgb, scene.depth)
     assert [g.pixel for g in f.grasps] == [g.pixel for g in plain.grasps]
@@ -559,11 +563,18 @@ def test_grasp_command_on_files_matches_select(tmp_path, monkeypatch, scene):
     out, png = tmp_path / "g.json", tmp_path / "o.png"
     assert cli.main(["grasp", *files, "--out", str(out), "--overlay", str(png)]) == 0
     d = json.loads(out.read_text())
-    want = graspsel.select(scene.mask, scene.depth, camera=scene.camera, T_base_camera=T)
+    want = graspsel.select(scene.mask, scene.depth, camera=scene.camera, T_base_camera=T,
+                           **DEFAULTS)
     assert [tuple(g["pixel"]) for g in d["grasps"]] == [g.pixel for g in want]
     np.testing.assert_allclose([g["point_base"] for g in d["grasps"]],
                                [g.point_base for g in want], atol=1e-6)
     assert d["camera"] == scene.camera.to_dict() and d["note"] == ""
+    # --direction paper --margin-cm 0: the paper's rule, which picks otherwise on this collar
+    assert cli.main(["grasp", *files, "--out", str(out), "--direction", "paper",
+                     "--margin-cm", "0"]) == 0
+    paper = graspsel.select(scene.mask, scene.depth, camera=scene.camera, T_base_camera=T)
+    got = [tuple(g["pixel"]) for g in json.loads(out.read_text())["grasps"]]
+    assert got == [g.pixel for g in paper] != [g.pixel for g in want]
     assert cv2.imread(str(png)).shape == (*scene.mask.shape, 3)
     # --T-base-camera overrides the camera file's transform.
     (tmp_path / "T.json").write_text(json.dumps({"T_base_camera": np.eye(4).tolist()}))
@@ -626,7 +637,7 @@ def test_grasp_command_gates_on_the_outer_edge_probability(tmp_path, monkeypatch
     # ... by default the gate is on at 0.9 with its fallback, which chooses on the whole mask
     # (the trimming, where on by default, is gated away with every other outer-edge pixel)
     want = graspsel.select(scene.mask, scene.depth, camera=scene.camera,
-                           T_base_camera=graspsel.default_T_base_camera())
+                           T_base_camera=graspsel.default_T_base_camera(), **DEFAULTS)
     assert cli.main(["grasp", *files]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["gate"] == {"min_outer_prob": _gate.DEFAULT_MIN_OUTER_PROB,

@@ -1,5 +1,6 @@
-"""The Pipeline's selection margin (issue 24, item 4): on by default, in centimetres where a
-camera converts them, the paper's rule with margin=0, and the user's own choice kept."""
+"""The Pipeline's selection defaults (issue 24, item 4): the margin on by default, in centimetres
+where a camera converts them; with a camera the direction field and Gaussian window too; the
+paper's rule with direction="paper", margin=0; and the user's own choices kept."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import pytest
 
 import graspsel
 from graspsel.examples import collar_example
-from graspsel.pipeline import DEFAULT_MARGIN_CM, DEFAULT_MARGIN_PX, Pipeline
+from graspsel.pipeline import DEFAULT_FIELD, DEFAULT_MARGIN_CM, DEFAULT_MARGIN_PX, Pipeline
 
 
 class FixedMask:
@@ -31,14 +32,20 @@ def frame():
     return s, rgb
 
 
-def test_default_margin_is_in_centimetres_with_a_camera():
+def test_the_default_with_a_camera_is_the_field_with_the_margin_in_centimetres():
     s, rgb = frame()
-    got = Pipeline(FixedMask(s.mask), camera=s.camera).grasps(rgb, s.depth)
-    want = graspsel.select_report(s.mask, s.depth, camera=s.camera, margin_cm=DEFAULT_MARGIN_CM)
+    pipe = Pipeline(FixedMask(s.mask), camera=s.camera)
+    assert pipe.select_options == {**DEFAULT_FIELD, "margin_cm": DEFAULT_MARGIN_CM}
+    got = pipe.grasps(rgb, s.depth)
+    want = graspsel.select_report(s.mask, s.depth, camera=s.camera, **DEFAULT_FIELD,
+                                  margin_cm=DEFAULT_MARGIN_CM)
     assert pixels(got) == pixels(want) and len(want.grasps) == 2
     assert got.selection.px_per_cm is not None
     assert got.selection.margin == pytest.approx(DEFAULT_MARGIN_CM * got.selection.px_per_cm)
     assert got.selection.margin > 1  # it does something at this scale (0.8 m, 480x640)
+    # and the field is not the paper's rule here: the default can be told from it
+    paper = graspsel.select_report(s.mask, s.depth, camera=s.camera, margin_cm=DEFAULT_MARGIN_CM)
+    assert pixels(paper) != pixels(want)
 
 
 def test_default_margin_is_in_pixels_without_a_camera():
@@ -48,11 +55,23 @@ def test_default_margin_is_in_pixels_without_a_camera():
     assert pixels(got) == pixels(graspsel.select_report(s.mask, s.depth, margin=DEFAULT_MARGIN_PX))
 
 
-def test_margin_zero_is_the_papers_rule():
+def test_direction_paper_and_margin_zero_is_the_papers_rule():
     s, rgb = frame()
-    got = Pipeline(FixedMask(s.mask), camera=s.camera, margin=0).grasps(rgb, s.depth)
+    pipe = Pipeline(FixedMask(s.mask), camera=s.camera, direction="paper", margin=0)
+    assert pipe.select_options == {"direction": "paper", "margin": 0}
+    got = pipe.grasps(rgb, s.depth)
     assert pixels(got) == pixels(graspsel.select_report(s.mask, s.depth, camera=s.camera))
     assert got.selection.margin == 0
+
+
+def test_a_neighbourhood_option_of_the_users_keeps_the_field_out():
+    """Any one neighbourhood option given: the rest are select's (the paper's), not the
+    field's, so a user's radius is never mixed with the field's window."""
+    s, _ = frame()
+    for opts in ({"radius": 4}, {"flatness": "paper"}, {"window": "square"},
+                 {"min_neighbours": 5}, {"radius_cm": 2.0}):
+        pipe = Pipeline(FixedMask(s.mask), camera=s.camera, **opts)
+        assert pipe.select_options == {**opts, "margin_cm": DEFAULT_MARGIN_CM}, opts
 
 
 def test_the_margin_moves_grasps_off_a_ragged_outside_border():
@@ -68,8 +87,9 @@ def test_the_margin_moves_grasps_off_a_ragged_outside_border():
     touching = [(r, c) for r, c in outer if bg[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2].any()]
     for r, c in [touching[i] for i in rng.choice(len(touching), len(touching) // 3, False)]:
         mask[r, c] = 0
-    paper = Pipeline(FixedMask(mask), camera=s.camera, margin=0).grasps(rgb, s.depth)
-    margin = Pipeline(FixedMask(mask), camera=s.camera).grasps(rgb, s.depth)
+    paper = Pipeline(FixedMask(mask), camera=s.camera, direction="paper",
+                     margin=0).grasps(rgb, s.depth)
+    margin = Pipeline(FixedMask(mask), camera=s.camera, direction="paper").grasps(rgb, s.depth)
     assert len(paper.grasps) == len(margin.grasps) == 2
 
     def to_outside(g) -> float:
@@ -102,17 +122,15 @@ def test_grasp_refuses_a_bad_margin_before_any_file_is_read(tmp_path, capsys, va
     assert "--margin-cm: must be 0..100 centimetres" in err
 
 
-def test_pipeline_passes_the_field_through_with_its_margin():
-    """Pipeline's defaults stay the margin alone (docs/select.md, "Direction field": the trial
-    did not favour the field); the field is the user's to ask for, and keeps the margin."""
+def test_pipeline_passes_a_users_field_through_with_its_margin():
+    """A field of the user's own (another radius) is kept whole, with the default margin."""
     s = collar_example()
     rgb = np.zeros((*s.mask.shape, 3), np.uint8)
-    opts = {"direction": "normal", "window": "gaussian", "flatness": "circular",
-            "radius_cm": 4.0, "normal_sigma_cm": 0.2}
+    opts = {**DEFAULT_FIELD, "radius_cm": 3.0}
     pipe = Pipeline(FixedMask(s.mask), camera=s.camera, **opts)
     assert pipe.select_options == {**opts, "margin_cm": 0.6}
     got = pipe.grasps(rgb, s.depth)
     want = graspsel.select_report(s.mask, s.depth, camera=s.camera, **opts, margin_cm=0.6)
     assert pixels(got) == pixels(want) and len(want.grasps) == 2
-    plain = Pipeline(FixedMask(s.mask), camera=s.camera)
+    plain = Pipeline(FixedMask(s.mask))
     assert "direction" not in plain.select_options and "window" not in plain.select_options

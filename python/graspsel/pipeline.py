@@ -28,6 +28,18 @@ MAX_MEDIAN_DEPTH_M = 30.0
 # pixel; 3 px (85 %) where there is no camera to convert centimetres.
 DEFAULT_MARGIN_CM = 0.6
 DEFAULT_MARGIN_PX = 3.0
+# The Pipeline's direction field and window where a camera gives centimetres (docs/select.md,
+# "Direction field and Gaussian window"; default since session 17): on the shipped model's masks
+# of 290 held-out 480x640 scenes the trial succeeded as often as with the paper's offsets and
+# square window (237 against 238, McNemar p = 1), with 84 against 68 % of the grasps on the true
+# outer edge on the 200 newer of them, and the same garment seen at 480x640 and 1280x720 gets
+# grasps within 1 cm in 92 % of sides on exact labels against 55 % for the paper's rule.
+DEFAULT_FIELD = {"direction": "normal", "window": "gaussian", "flatness": "circular",
+                 "radius_cm": 4.0, "normal_sigma_cm": 0.2}
+# A user's value for any of these is a choice of the neighbourhood: the field's defaults then
+# stay out, and select's own defaults (the paper's) fill the rest.
+_NEIGHBOURHOOD_OPTIONS = ("direction", "window", "flatness", "radius", "radius_cm",
+                          "normal_sigma", "normal_sigma_cm", "min_neighbours")
 
 _INTEGER_DEPTH = (np.uint16, np.uint32)
 _FLOAT_DEPTH = (np.float32, np.float64)
@@ -295,12 +307,17 @@ class Pipeline:
             (docs/experiments.md, rows ``B-prob-0.9-fallback``, ``B-tips``). False (default):
             the filtered selection stands.
         **select_options: passed to ``graspsel.select_report`` (radius, min_neighbours,
-            flatness, outer_label, inner_label, margin, margin_cm, ...); checked here, not at
-            the first frame. Unlike ``select``, whose default is the paper's rule, the
-            Pipeline selects with a margin unless told otherwise: ``margin_cm=0.6`` with a
-            camera, ``margin=3`` pixels without one (:data:`DEFAULT_MARGIN_CM`; on a model's
-            masks the paper's rule picks the band's ragged outside border, docs/select.md,
-            "Selection on predicted masks"). ``margin=0`` gives the paper's rule.
+            flatness, outer_label, inner_label, margin, margin_cm, direction, window, ...);
+            checked here, not at the first frame. Unlike ``select``, whose default is the
+            paper's rule, the Pipeline selects with a margin unless told otherwise:
+            ``margin_cm=0.6`` with a camera, ``margin=3`` pixels without one
+            (:data:`DEFAULT_MARGIN_CM`; on a model's masks the paper's rule picks the band's
+            ragged outside border, docs/select.md, "Selection on predicted masks"); and with
+            a camera, unless any neighbourhood option (direction, window, flatness, radius,
+            radius_cm, normal_sigma, normal_sigma_cm, min_neighbours) is given, with the
+            direction field and Gaussian window of :data:`DEFAULT_FIELD`, which give the same
+            grasp on the cloth at any resolution. ``direction="paper", margin=0`` gives the
+            paper's rule.
     """
 
     def __init__(
@@ -348,6 +365,9 @@ class Pipeline:
                 self.select_options["margin_cm"] = DEFAULT_MARGIN_CM
             else:
                 self.select_options["margin"] = DEFAULT_MARGIN_PX
+        if self.camera is not None and not any(k in select_options
+                                               for k in _NEIGHBOURHOOD_OPTIONS):
+            self.select_options.update(DEFAULT_FIELD)
         # One selection on a 1x1 frame checks the camera, the transform and every option now,
         # with the core's own messages, instead of failing on the robot's first frame.
         select_report(np.zeros((1, 1), np.uint8), np.zeros((1, 1), np.float32),

@@ -55,13 +55,23 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="JSON: a 4x4 matrix, or an object with 'T_base_camera'")
     p.add_argument("--depth-scale", type=float, help="metres per unit of integer depth "
                    "(default: the camera file's, else 0.001)")
-    p.add_argument("--radius", type=int, default=3, help="flatness window half-width")
+    # The neighbourhood flags default to None: given none, Pipeline's own defaults apply (with a
+    # camera the direction field and Gaussian window, docs/select.md); any one given selects
+    # with select's defaults (the paper's) for the others.
+    p.add_argument("--radius", type=int, default=None,
+                   help="flatness window half-width in pixels (the paper's 3 when any "
+                        "neighbourhood flag is given)")
     p.add_argument("--min-neighbours", type=int, help="default 2*radius")
-    p.add_argument("--flatness", choices=["paper", "circular"], default="paper")
+    p.add_argument("--flatness", choices=["paper", "circular"], default=None)
+    p.add_argument("--direction", choices=["paper", "normal"], default=None,
+                   help="the outer-to-inner directions: the paper's eight offsets, or the "
+                        "band's normal (default with a camera: normal, Pipeline's)")
+    p.add_argument("--window", choices=["square", "gaussian"], default=None,
+                   help="the flatness window (default with a camera: gaussian, Pipeline's)")
     p.add_argument("--margin-cm", type=float, default=None,
                    help="rank grasp candidates at least this far (cm) inside the predicted "
                         "collar's outside border first (default 0.6, Pipeline's; 0: the "
-                        "paper's rule; docs/select.md)")
+                        "paper's rule with --direction paper; docs/select.md)")
     _gate.add_arguments(p)
     p.add_argument("--out", help="write the result here: JSON, or JSON Lines with --bag "
                    "(default: standard output)")
@@ -121,8 +131,10 @@ def _select_options(args: argparse.Namespace) -> dict[str, Any]:
     """Pipeline's options from the flags (the selection's, and the probability gate's)."""
     margin = {} if args.margin_cm is None else (
         {"margin": 0} if args.margin_cm == 0 else {"margin_cm": args.margin_cm})
-    return {"radius": args.radius, "min_neighbours": args.min_neighbours,
-            "flatness": args.flatness, **margin, **_gate.options(args)}
+    chosen = {k: v for k, v in (("radius", args.radius), ("min_neighbours", args.min_neighbours),
+                                ("flatness", args.flatness), ("direction", args.direction),
+                                ("window", args.window)) if v is not None}
+    return {**chosen, **margin, **_gate.options(args)}
 
 
 def _check_numbers(args: argparse.Namespace) -> None:
@@ -147,9 +159,10 @@ def _check_numbers(args: argparse.Namespace) -> None:
     if args.margin_cm is not None and not (math.isfinite(args.margin_cm)
                                            and 0 <= args.margin_cm <= 100):
         raise ValueError(f"--margin-cm: must be 0..100 centimetres, got {args.margin_cm:g}")
+    neighbourhood = {k: v for k, v in _select_options(args).items()
+                     if k in ("radius", "min_neighbours", "flatness", "direction", "window")}
     select_report(np.zeros((1, 1), np.uint8), np.zeros((1, 1), np.float32),
-                  camera=Camera(1.0, 1.0, 0.0, 0.0), radius=args.radius,
-                  min_neighbours=args.min_neighbours, flatness=args.flatness)
+                  camera=Camera(1.0, 1.0, 0.0, 0.0), **neighbourhood)
 
 
 def run(args: argparse.Namespace) -> int:
