@@ -134,3 +134,29 @@ def test_pipeline_passes_a_users_field_through_with_its_margin():
     assert pixels(got) == pixels(want) and len(want.grasps) == 2
     plain = Pipeline(FixedMask(s.mask))
     assert "direction" not in plain.select_options and "window" not in plain.select_options
+
+
+def test_a_side_too_short_for_the_fields_window_falls_back_to_the_papers_offsets():
+    """The default field's 4 cm window needs 2r outer pixels in a candidate's square; a collar
+    side with only a short stretch of outer edge has none, and the Pipeline then selects with
+    the paper's offsets and its margin, saying so; a user's own field does not fall back."""
+    s, rgb = frame()
+    mask = s.mask.copy()
+    centre = graspsel.select_report(s.mask, s.depth, camera=s.camera).centre
+    rows, cols = np.nonzero(mask == 1)
+    left = cols < centre[0]
+    # keep a disc of radius 3 px of the left side's outer edge, the rest becomes inner edge
+    i = np.flatnonzero(left)[len(np.flatnonzero(left)) // 2]
+    keep = left & ((rows - rows[i]) ** 2 + (cols - cols[i]) ** 2 <= 9)
+    mask[rows[left & ~keep], cols[left & ~keep]] = 2
+    field = graspsel.select_report(mask, s.depth, camera=s.camera, **DEFAULT_FIELD,
+                                   margin_cm=DEFAULT_MARGIN_CM)
+    paper = graspsel.select_report(mask, s.depth, camera=s.camera, margin_cm=DEFAULT_MARGIN_CM)
+    assert len(field.grasps) == 1 and len(paper.grasps) == 2
+    got = Pipeline(FixedMask(mask), camera=s.camera).grasps(rgb, s.depth)
+    assert got.field_fell_back and got.to_dict()["field_fell_back"] is True
+    assert pixels(got) == pixels(paper) and got.selection.radius == paper.radius == 3
+    own = Pipeline(FixedMask(mask), camera=s.camera, **DEFAULT_FIELD).grasps(rgb, s.depth)
+    assert not own.field_fell_back and pixels(own) == pixels(field)
+    whole = Pipeline(FixedMask(s.mask), camera=s.camera).grasps(rgb, s.depth)
+    assert not whole.field_fell_back and len(whole.grasps) == 2

@@ -63,6 +63,9 @@ class PipelineResult:
             0 when both are off, or when the selection fell back to the whole mask).
         fell_back: the filters left fewer than two grasps, so the grasps were chosen on a less
             filtered mask (``prob_fallback``).
+        field_fell_back: the default direction field found fewer grasps than the paper's
+            offsets with the margin (a collar side shorter than its 4 cm window holds), so
+            ``selection`` is theirs.
     """
 
     grasps: list[Grasp]
@@ -74,6 +77,7 @@ class PipelineResult:
     meta: dict[str, Any] = field(default_factory=dict)
     dropped_outer: int = 0
     fell_back: bool = False
+    field_fell_back: bool = False
 
     def grasp(self, side: str) -> Grasp | None:
         """The grasp on ``side`` (``"left"`` or ``"right"``), or None."""
@@ -93,6 +97,7 @@ class PipelineResult:
         out["note"] = self.note
         out["dropped_outer"] = int(self.dropped_outer)
         out["fell_back"] = bool(self.fell_back)
+        out["field_fell_back"] = bool(self.field_fell_back)
         return out
 
 
@@ -365,8 +370,14 @@ class Pipeline:
                 self.select_options["margin_cm"] = DEFAULT_MARGIN_CM
             else:
                 self.select_options["margin"] = DEFAULT_MARGIN_PX
+        # Where the defaults chose the field, the paper's offsets with the same margin stand by:
+        # a candidate of the field's 4 cm window needs 2r outer pixels in its (2r+1)² square,
+        # which a short collar side lacks (on exact labels of 30 held-out garments, 2 lost
+        # their left grasp in every preset; docs/select.md).
+        self._field_fallback: dict[str, Any] | None = None
         if self.camera is not None and not any(k in select_options
                                                for k in _NEIGHBOURHOOD_OPTIONS):
+            self._field_fallback = dict(self.select_options)
             self.select_options.update(DEFAULT_FIELD)
         # One selection on a 1x1 frame checks the camera, the transform and every option now,
         # with the core's own messages, instead of failing on the robot's first frame.
@@ -524,9 +535,22 @@ class Pipeline:
         yield mask, 0
 
     def select(self, mask: np.ndarray, depth_m: np.ndarray) -> Selection:
-        """The selection rule alone, on a label mask and metric depth."""
-        return select_report(mask, depth_m, camera=self.camera,
-                             T_base_camera=self.T_base_camera, **self.select_options)
+        """The selection rule alone, on a label mask and metric depth (with the default field,
+        the paper's offsets where they give more grasps: :meth:`select_with_fallback`)."""
+        return self.select_with_fallback(mask, depth_m)[0]
+
+    def select_with_fallback(self, mask: np.ndarray, depth_m: np.ndarray
+                             ) -> tuple[Selection, bool]:
+        """The selection, and whether the default field fell back to the paper's offsets
+        with the margin because they gave more grasps on this mask."""
+        selection = select_report(mask, depth_m, camera=self.camera,
+                                  T_base_camera=self.T_base_camera, **self.select_options)
+        if len(selection.grasps) < 2 and self._field_fallback is not None:
+            other = select_report(mask, depth_m, camera=self.camera,
+                                  T_base_camera=self.T_base_camera, **self._field_fallback)
+            if len(other.grasps) > len(selection.grasps):
+                return other, True
+        return selection, False
 
     def why_not_two(self, selection: Selection, mask: np.ndarray, depth_m: np.ndarray) -> str:
         """:class:`PipelineResult`'s note: why ``selection`` holds fewer than two grasps."""
@@ -558,14 +582,14 @@ class Pipeline:
         t2 = time.perf_counter()
         stages = self._stages(mask, probs)
         seen, dropped = next(stages)
-        selection = self.select(seen, depth_m)
+        selection, field_fell_back = self.select_with_fallback(seen, depth_m)
         fell_back = False
         for less, n in stages if self.prob_fallback else ():
             if len(selection.grasps) >= 2 or dropped == 0:
                 break
             # The filters cost a side: the next less filtered mask's selection.
             seen, dropped, fell_back = less, n, True
-            selection = self.select(seen, depth_m)
+            selection, field_fell_back = self.select_with_fallback(seen, depth_m)
         t3 = time.perf_counter()
         timings = {"prepare": t1 - t0, "segment": t2 - t1, "select": t3 - t2, "total": t3 - t0}
         note = self.why_not_two(selection, seen, depth_m)
@@ -577,7 +601,8 @@ class Pipeline:
             note += f" ({dropped} outer-edge pixels were {why})"
         return PipelineResult(list(selection.grasps), selection, mask,
                               probs if return_probabilities else None, timings, note,
-                              dropped_outer=dropped, fell_back=fell_back)
+                              dropped_outer=dropped, fell_back=fell_back,
+                              field_fell_back=field_fell_back)
 
     def run(self, frames: Iterable[Any], return_probabilities: bool = False
             ) -> Iterator[PipelineResult]:
