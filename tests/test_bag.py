@@ -259,11 +259,15 @@ def test_cli_reads_a_bag_and_writes_json_lines_and_a_pose_bag(tmp_path, monkeypa
     assert [s for s, *_ in back["left"]] == [lines[0]["stamp"], lines[1]["stamp"]]
     np.testing.assert_allclose(back["right"][1][2], lines[1]["grasps"][1]["point_base"])
     assert "3 frame(s), 2 with two grasps" in capsys.readouterr().err
-    # The values: each frame's grasps are select's on that frame (mask, depth, camera).
+    # The values: each frame's grasps are the Pipeline's default selection on that frame
+    # (mask, depth, camera): the field with the margin (docs/pipeline.md).
+    from graspsel.pipeline import DEFAULT_FIELD, DEFAULT_MARGIN_CM
+
     frames = list(bagio.read_frames(path, RGB_T, DEPTH_T, INFO_T))
     for d, f in zip(lines[:2], frames):
         want = graspsel.select(collar_example(f.rgb.shape[:2]).mask, f.depth,
-                               depth_scale=f.depth_scale, camera=f.camera)
+                               depth_scale=f.depth_scale, camera=f.camera, **DEFAULT_FIELD,
+                               margin_cm=DEFAULT_MARGIN_CM)
         assert [tuple(g["pixel"]) for g in d["grasps"]] == [g.pixel for g in want]
         assert [g["depth"] for g in d["grasps"]] == pytest.approx([g.depth for g in want])
 
