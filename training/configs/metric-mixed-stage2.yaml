@@ -18,6 +18,11 @@
 # the 2-core AMD EPYC (stage 1's rate), about 10 minutes; 9 epochs fit a session beside its
 # other work on the second core. The checkpoint records data.view, so Segmenter runs it in
 # metric mode.
+#
+# Result (session 17; docs/cross-sensor.md, docs/model-card.md): 9 epochs in 1 h 48 min; on the
+# 30 held-out scenes a mode, mIoU +1.3 to +2.0 points on every mode (mean 83.2 against 81.6 %),
+# outer edge +2.0 to +3.1, but 128 of 150 trials against stage 1's 132 (p = 0.42): one past the
+# shipping rule's tolerance, so it was not shipped.
 model:
   name: bifcnet
   backbone: resnet18_slim
