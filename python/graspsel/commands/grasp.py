@@ -127,14 +127,18 @@ def _segmenter(args: argparse.Namespace) -> Any:
         raise FileNotFoundError(f"--checkpoint: not given, and {exc}") from None
 
 
+def _neighbourhood(args: argparse.Namespace) -> dict[str, Any]:
+    """The neighbourhood flags the user gave (none: Pipeline's defaults choose)."""
+    return {k: v for k, v in (("radius", args.radius), ("min_neighbours", args.min_neighbours),
+                              ("flatness", args.flatness), ("direction", args.direction),
+                              ("window", args.window)) if v is not None}
+
+
 def _select_options(args: argparse.Namespace) -> dict[str, Any]:
     """Pipeline's options from the flags (the selection's, and the probability gate's)."""
     margin = {} if args.margin_cm is None else (
         {"margin": 0} if args.margin_cm == 0 else {"margin_cm": args.margin_cm})
-    chosen = {k: v for k, v in (("radius", args.radius), ("min_neighbours", args.min_neighbours),
-                                ("flatness", args.flatness), ("direction", args.direction),
-                                ("window", args.window)) if v is not None}
-    return {**chosen, **margin, **_gate.options(args)}
+    return {**_neighbourhood(args), **margin, **_gate.options(args)}
 
 
 def _check_numbers(args: argparse.Namespace) -> None:
@@ -159,10 +163,8 @@ def _check_numbers(args: argparse.Namespace) -> None:
     if args.margin_cm is not None and not (math.isfinite(args.margin_cm)
                                            and 0 <= args.margin_cm <= 100):
         raise ValueError(f"--margin-cm: must be 0..100 centimetres, got {args.margin_cm:g}")
-    neighbourhood = {k: v for k, v in _select_options(args).items()
-                     if k in ("radius", "min_neighbours", "flatness", "direction", "window")}
     select_report(np.zeros((1, 1), np.uint8), np.zeros((1, 1), np.float32),
-                  camera=Camera(1.0, 1.0, 0.0, 0.0), **neighbourhood)
+                  camera=Camera(1.0, 1.0, 0.0, 0.0), **_neighbourhood(args))
 
 
 def run(args: argparse.Namespace) -> int:

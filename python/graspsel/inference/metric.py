@@ -304,7 +304,12 @@ def view_footprint(window: ViewWindow, *, nearest: bool = False) -> tuple[slice,
         window: from :func:`view_window`.
         nearest: as for :func:`from_view` (bilinear reaches half a view pixel further).
     """
-    rows, cols = _frame_positions(window)
+    return _footprint(window, *_frame_positions(window), nearest)
+
+
+def _footprint(window: ViewWindow, rows: np.ndarray, cols: np.ndarray, nearest: bool
+               ) -> tuple[slice, slice]:
+    """:func:`view_footprint` from the frame's view positions already computed."""
     h, w = window.size
     return _span(_on_source(rows, h, nearest)), _span(_on_source(cols, w, nearest))
 
@@ -325,7 +330,7 @@ def from_view(x: np.ndarray, window: ViewWindow, *, nearest: bool = False,
         fill: the value of frame pixels outside the view (e.g. background's one-hot).
     """
     rows, cols = _frame_positions(window)
-    r, c = view_footprint(window, nearest=nearest)
+    r, c = _footprint(window, rows, cols, nearest)
     dtype = x.dtype if nearest else np.float32
     out = np.empty((*x.shape[:2], *window.frame_size), dtype)
     out[...] = np.asarray(fill, dtype).reshape(-1, 1, 1)
